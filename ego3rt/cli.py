@@ -1,0 +1,76 @@
+"""The ``ego3rt`` command: one subcommand per module in :mod:`ego3rt.commands`.
+
+Each command module defines ``HELP`` (one line), ``add_arguments(parser)`` and
+``run(args) -> int``, and imports heavy libraries inside ``run`` so that
+``ego3rt --help`` stays fast. Errors meant for users are :class:`UserError`: they
+print as one line and exit 2. Anything else prints one line too (set
+``EGO3RT_DEBUG=1`` for the traceback) and exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+import traceback
+
+from ego3rt.errors import UserError
+
+# Subcommand name -> module. Keep in the order a user meets them.
+COMMANDS = {
+    "config": "ego3rt.commands.config",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, like every other user error
+        self.print_usage(sys.stderr)
+        raise SystemExit(f"{self.prog}: error: {message}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="ego3rt", description="Ego3RT: camera-only 3D detection and BEV map segmentation.")
+    parser.add_argument("--version", action="version", version=f"ego3rt {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, module_name in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        command = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(command)
+        command.set_defaults(_run=module.run)
+    return parser
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ego3rt")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return error.exit_code
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    except Exception as error:  # noqa: BLE001 - the last line of defence against a bare traceback
+        if os.environ.get("EGO3RT_DEBUG"):
+            traceback.print_exc()
+        message = str(error).splitlines()[0] if str(error) else ""
+        print(f"error: internal error: {type(error).__name__}: {message} (set EGO3RT_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

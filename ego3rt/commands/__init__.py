@@ -1,0 +1,1 @@
+"""One module per ``ego3rt`` subcommand (see :mod:`ego3rt.cli`)."""

@@ -1,0 +1,1 @@
+"""ego3rt.synth"""
