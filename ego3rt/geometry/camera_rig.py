@@ -67,9 +67,9 @@ class CameraRig:
         returns: pixels (B, N, P, 2) as (u, v), depth (B, N, P), in_image (B, N, P) bool;
         in_image requires a valid camera, depth > 1e-5 and 0 <= u < W, 0 <= v < H.
         """
-        points_cam = transform_points(self.cam_from_ego[:, :, None], points_ego[:, None])  # b n p 3
+        points_cam = transform_points(self.cam_from_ego, points_ego[:, None])  # b n p 3
         depth = points_cam[..., 2]
-        uvw = points_cam @ self.intrinsics[:, :, None].transpose(-1, -2)  # b n p 3
+        uvw = points_cam @ self.intrinsics.transpose(-1, -2)  # b n p 3
         pixels = uvw[..., :2] / depth.clamp(min=MIN_DEPTH)[..., None]
         h, w = self.image_size
         in_image = (

@@ -1,0 +1,61 @@
+"""The configuration system: presets, overrides and one-line errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from ego3rt.config import load_run_config, to_dict
+from ego3rt.config.loader import from_dict, read_preset
+from ego3rt.config.schema import Config
+from ego3rt.errors import UserError
+
+
+def test_defaults_are_the_paper_grid():
+    cfg = load_run_config()
+    assert cfg.grid.det.shape == (160, 160) and cfg.grid.seg.shape == (480, 480)
+    assert round(cfg.grid.rho_max, 4) == 67.8823
+
+
+def test_overrides_apply_and_keep_other_defaults():
+    cfg = load_run_config(None, ["grid.half_extent=51", "data.cameras=[CAM_FRONT, CAM_BACK]", "train.lr=1e-3"])
+    assert cfg.grid.half_extent == 51.0 and cfg.grid.det.shape == (170, 170)
+    assert cfg.data.cameras == ("CAM_FRONT", "CAM_BACK")
+    assert cfg.train.lr == 1e-3
+    assert cfg.grid.seg_resolution == Config().grid.seg_resolution
+
+
+def test_round_trip_through_plain_dict():
+    cfg = load_run_config(None, ["grid.half_extent=51"])
+    assert from_dict(Config, to_dict(cfg)) == cfg
+
+
+def test_unknown_key_names_the_closest_valid_one():
+    with pytest.raises(UserError) as info:
+        load_run_config(None, ["grid.half_extnt=40"])
+    message = str(info.value)
+    assert "grid.half_extnt" in message and "did you mean 'grid.half_extent'" in message
+    assert "\n" not in message
+
+
+def test_wrong_type_names_the_key():
+    with pytest.raises(UserError, match=r"config key 'grid.half_extent': expected a number, got 'far'") as info:
+        load_run_config(None, ["grid.half_extent=far"])
+    assert "\n" not in str(info.value)
+    with pytest.raises(UserError, match="'data.cameras': expected a list"):
+        load_run_config(None, ["data.cameras=3"])
+
+
+def test_invalid_grid_is_a_user_error():
+    with pytest.raises(UserError, match="not a whole number"):
+        load_run_config(None, ["grid.half_extent=50.05"])
+
+
+def test_preset_files_with_base(tmp_path):
+    (tmp_path / "a.yaml").write_text("grid:\n  half_extent: 51\n  det_resolution: 0.6\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\ngrid:\n  det_resolution: 1.2\n")
+    assert read_preset(tmp_path / "b.yaml") == {"grid": {"half_extent": 51, "det_resolution": 1.2}}
+    with pytest.raises(UserError, match="unknown preset 'nope'"):
+        load_run_config("nope")
+    (tmp_path / "bad.yaml").write_text("grid: [1, 2\n")
+    with pytest.raises(UserError, match="not valid YAML"):
+        load_run_config(tmp_path / "bad.yaml")
