@@ -1,0 +1,79 @@
+"""Opening a nuScenes data root and resolving a split, with one-line errors instead of devkit asserts."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from pathlib import Path
+
+from ego3rt.errors import UserError
+
+TABLES = (
+    "category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor",
+    "ego_pose", "log", "scene", "sample", "sample_data", "sample_annotation", "map",
+)
+# Built-in split names of the devkit and the version suffix each requires.
+_SPLIT_SUFFIX = {
+    "train": "trainval", "val": "trainval", "train_detect": "trainval", "train_track": "trainval",
+    "mini_train": "mini", "mini_val": "mini", "test": "test",
+}
+
+
+def open_nuscenes(dataroot: str | Path, version: str):
+    """``NuScenes(version, dataroot)`` quietly; UserError naming the folder or table that is missing."""
+    from nuscenes import NuScenes
+
+    tables = Path(dataroot) / version
+    if not tables.is_dir():
+        raise UserError(f"--data {dataroot}: no folder {version}/ with the nuScenes tables (wrong --data or version?)")
+    missing = [name for name in TABLES if not (tables / f"{name}.json").is_file()]
+    if missing:
+        raise UserError(f"{tables}: missing table {missing[0]}.json ({len(missing)} of {len(TABLES)} missing)")
+    with contextlib.redirect_stdout(io.StringIO()):
+        return NuScenes(version=version, dataroot=str(dataroot), verbose=False)
+
+
+def available_splits(nusc) -> list[str]:
+    """Split names usable with this data root: built-in ones matching the version, plus splits.json."""
+    names = [name for name, suffix in _SPLIT_SUFFIX.items() if nusc.version.endswith(suffix)]
+    path = Path(nusc.dataroot) / nusc.version / "splits.json"
+    if path.is_file():
+        names += list(_read_splits_file(path))
+    return names
+
+
+def split_scene_names(nusc, split: str) -> list[str]:
+    """The scene names of ``split``: the devkit's lists for built-in names, else ``splits.json``."""
+    from nuscenes.utils.splits import create_splits_scenes, is_predefined_split
+
+    if is_predefined_split(split):
+        suffix = _SPLIT_SUFFIX.get(split)
+        if suffix and not nusc.version.endswith(suffix):
+            raise UserError(f"--split {split}: needs a version ending in '{suffix}', the data is {nusc.version}")
+        return list(create_splits_scenes()[split])
+    path = Path(nusc.dataroot) / nusc.version / "splits.json"
+    splits = _read_splits_file(path) if path.is_file() else {}
+    if split not in splits:
+        choices = ", ".join(available_splits(nusc)) or "none"
+        raise UserError(f"--split {split}: not a split of {Path(nusc.dataroot) / nusc.version} (available: {choices})")
+    return list(splits[split])
+
+
+def split_sample_tokens(nusc, split: str) -> list[str]:
+    """Sample tokens of ``split`` in table order; UserError if the data root holds none of them."""
+    scenes = set(split_scene_names(nusc, split))
+    tokens = [s["token"] for s in nusc.sample if nusc.get("scene", s["scene_token"])["name"] in scenes]
+    if not tokens:
+        raise UserError(f"--split {split}: {Path(nusc.dataroot) / nusc.version} has no samples of this split")
+    return tokens
+
+
+def _read_splits_file(path: Path) -> dict[str, list[str]]:
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise UserError(f"{path}: not a JSON file ({error})") from None
+    if not isinstance(data, dict) or not all(isinstance(v, list) for v in data.values()):
+        raise UserError(f"{path}: expected {{\"split name\": [scene names]}}")
+    return data
