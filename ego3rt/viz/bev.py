@@ -66,11 +66,12 @@ def draw_map(ax: Axes, probabilities: Tensor | np.ndarray, grid: BevGrid, thresh
 
 
 def draw_bev_boxes(ax: Axes, boxes: Tensor, labels: Tensor | None = None, ground_truth: bool = False,
-                   linewidth: float = 1.2) -> None:
+                   linewidth: float = 1.2, colour: tuple[float, float, float] | None = None) -> None:
     """Box footprints with a heading line from the centre to the front edge.
 
     boxes: (K, 9 or 7) ego3rt boxes in the BEV frame; labels: (K,) class indices (None: all black).
     Predictions are filled in their class colour; ground truth (``ground_truth=True``) is a black outline.
+    ``colour`` overrides the colour of every box.
     """
     boxes = torch.as_tensor(boxes).detach().float().cpu()
     if boxes.ndim != 2 or boxes.shape[-1] not in (7, 9):
@@ -79,8 +80,9 @@ def draw_bev_boxes(ax: Axes, boxes: Tensor, labels: Tensor | None = None, ground
         return
     corners = box_corners(boxes)[:, :, :2].numpy()  # k 8 2 (x, y)
     centres = boxes[:, :2].numpy()
+    fixed = colour
     for k in range(len(boxes)):
-        colour = GT_COLOUR if ground_truth or labels is None else class_colour(int(labels[k]))
+        colour = fixed or (GT_COLOUR if ground_truth or labels is None else class_colour(int(labels[k])))
         footprint = corners[k, FOOTPRINT][:, ::-1]  # 4 2 as (y, x): the axes' (horizontal, vertical)
         ax.add_patch(Polygon(footprint, closed=True, edgecolor=colour, linewidth=linewidth,
                              facecolor="none" if ground_truth else (*colour, 0.35),
