@@ -1,0 +1,82 @@
+"""Settings of the CenterPoint targets and losses, of decoding, and of the BEV feature augmentation.
+
+Defaults are the authors' released configuration (see ``shared/notes/official-code.md``);
+where we differ it is said at the field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from ego3rt.classes import MAP_CLASSES, NMS_RADII, TASK_GROUPS
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Heatmap targets, Gaussian focal loss, L1 box loss, attribute CE and map BCE."""
+
+    gaussian_overlap: float = 0.1
+    min_radius: int = 2
+    max_objects: int = 500  # per task group and sample; further objects get no target
+    focal_alpha: float = 2.0
+    focal_gamma: float = 4.0
+    heatmap_weight: float = 1.0
+    # over (dx, dy, z, log l, log w, log h, sin, cos, vx, vy)
+    code_weights: tuple[float, ...] = (1.0,) * 8 + (0.2, 0.2)
+    box_weight: float = 0.25
+    # ours (the authors have no attribute head): cross-entropy at the centre cells
+    attribute_weight: float = 0.2
+    # one weight per map class, in ego3rt.classes.MAP_CLASSES order (the paper gives no values)
+    seg_weights: tuple[float, ...] = (1.0,) * len(MAP_CLASSES)
+
+    def __post_init__(self) -> None:
+        if len(self.code_weights) != 10:
+            raise ValueError(f"LossConfig.code_weights: expected 10 numbers, got {len(self.code_weights)}")
+        if len(self.seg_weights) != len(MAP_CLASSES):
+            raise ValueError(f"LossConfig.seg_weights: expected {len(MAP_CLASSES)} numbers, got {len(self.seg_weights)}")
+        if not 0 < self.gaussian_overlap < 1 or self.min_radius < 0 or self.max_objects < 1:
+            raise ValueError(f"LossConfig: expected 0 < gaussian_overlap < 1, min_radius >= 0, max_objects >= 1, got {self}")
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Top-k, score threshold, per-class circle NMS and attribute defaults."""
+
+    max_candidates: int = 500  # top-k per task group
+    score_threshold: float = 0.1  # keep scores strictly above
+    nms_radii: tuple[tuple[float, ...], ...] = NMS_RADII  # per task group, one per class in the group
+    # "squared": suppress when the SQUARED centre distance <= radius, as mmdet3d's circle_nms does
+    # (the released values were tuned that way); "metres": when the distance <= radius.
+    nms_distance: Literal["squared", "metres"] = "squared"
+    max_per_class: int = 83
+    max_per_sample: int = 500  # the nuScenes submission limit
+    moving_speed: float = 0.2  # m/s; above it the default attribute is "moving" / "with rider"
+
+    def __post_init__(self) -> None:
+        if len(self.nms_radii) != len(TASK_GROUPS) or any(
+            len(r) != len(g) for r, g in zip(self.nms_radii, TASK_GROUPS)
+        ):
+            raise ValueError(f"DecodeConfig.nms_radii: expected one radius per class of each task group {TASK_GROUPS}")
+        if self.max_candidates < 1 or self.max_per_class < 1 or self.max_per_sample < 1:
+            raise ValueError(f"DecodeConfig: expected positive max_candidates, max_per_class, max_per_sample, got {self}")
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Random rotation, scale and flips of the BEV features (training only), each drawn independently."""
+
+    enabled: bool = True
+    rotate_prob: float = 0.5
+    max_rotation_deg: float = 22.5  # uniform in [-max, +max]
+    scale_prob: float = 0.5
+    scale_range: tuple[float, float] = (0.95, 1.05)  # uniform; applied to features AND boxes alike
+    flip_x_prob: float = 0.5  # x -> -x (front/back mirror)
+    flip_y_prob: float = 0.5  # y -> -y (left/right mirror)
+
+    def __post_init__(self) -> None:
+        probs = (self.rotate_prob, self.scale_prob, self.flip_x_prob, self.flip_y_prob)
+        if any(not 0 <= p <= 1 for p in probs):
+            raise ValueError(f"AugmentConfig: probabilities must lie in [0, 1], got {probs}")
+        if not 0 < self.scale_range[0] <= self.scale_range[1]:
+            raise ValueError(f"AugmentConfig.scale_range: expected 0 < low <= high, got {self.scale_range}")

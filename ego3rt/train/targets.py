@@ -1,0 +1,149 @@
+"""CenterPoint training targets per task group: Gaussian heatmaps and box codes at the centre cells.
+
+For every box whose centre falls inside the detection grid (at most ``max_objects`` per
+task group and sample), the heatmap of its class gets a Gaussian peak of value 1 at the
+centre cell (ix, iy)::
+
+    heat[iy + j, ix + i] = max(heat, exp(-(i^2 + j^2) / (2 sigma^2)))   for |i|, |j| <= r,
+    sigma = (2 r + 1) / 6,  r = max(min_radius, int(gaussian_radius(l / res, w / res, overlap)))
+
+and its 10-number code (:mod:`ego3rt.train.box_coder`) is the regression target read at
+flat cell index ``iy * W + ix``. ``gaussian_radius`` is CornerNet's radius as CenterPoint
+and mmdet3d compute it (including their well-known halving of the quadratic roots).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ego3rt.classes import CLASS_INDEX, DETECTION_CLASSES, TASK_GROUPS
+from ego3rt.geometry.boxes import BOX_DIM, L, W
+from ego3rt.geometry.grid import BevGrid
+from ego3rt.train import box_coder
+from ego3rt.train.loss_config import LossConfig
+
+
+@dataclass
+class TaskTargets:
+    """Targets of one task group for a batch; K = most objects of this group in one sample.
+
+    heatmap (B, C_t, H, W) in [0, 1]; index (B, K) long flat cells iy * W + ix; mask (B, K) bool
+    (slot holds an object); code (B, K, 10) with NaN replaced by 0; code_valid (B, K, 10) bool
+    (mask and finite target); attribute (B, K) long (-1 = none or empty slot).
+    """
+
+    heatmap: Tensor
+    index: Tensor
+    mask: Tensor
+    code: Tensor
+    code_valid: Tensor
+    attribute: Tensor
+
+
+def gaussian_radius(length: Tensor, width: Tensor, overlap: float) -> Tensor:
+    """CenterPoint's Gaussian radius (cells) of boxes length x width (cells), (M,) -> (M,)."""
+    b1 = length + width
+    c1 = width * length * (1 - overlap) / (1 + overlap)
+    r1 = (b1 + torch.sqrt(b1**2 - 4 * c1)) / 2
+    b2 = 2 * (length + width)
+    c2 = (1 - overlap) * width * length
+    r2 = (b2 + torch.sqrt(b2**2 - 16 * c2)) / 2
+    a3 = 4 * overlap
+    b3 = -2 * overlap * (length + width)
+    c3 = (overlap - 1) * width * length
+    r3 = (b3 + torch.sqrt(b3**2 - 4 * a3 * c3)) / 2
+    return torch.minimum(torch.minimum(r1, r2), r3)
+
+
+def draw_heatmap(classes: Tensor, cells: Tensor, radius: Tensor, num_classes: int, shape: tuple[int, int]) -> Tensor:
+    """Max of the objects' Gaussians per class.
+
+    classes: (M,) long in [0, num_classes); cells: (M, 2) long (ix, iy); radius: (M,) long.
+    returns (num_classes, H, W).
+    """
+    h, w = shape
+    device = cells.device
+    sigma = (2 * radius + 1).float() / 6  # m
+    dx = torch.arange(w, device=device)[None, :] - cells[:, :1]  # m w
+    dy = torch.arange(h, device=device)[None, :] - cells[:, 1:]  # m h
+    gx = torch.exp(-(dx.float() ** 2) / (2 * sigma[:, None] ** 2)) * (dx.abs() <= radius[:, None])  # m w
+    gy = torch.exp(-(dy.float() ** 2) / (2 * sigma[:, None] ** 2)) * (dy.abs() <= radius[:, None])  # m h
+    gaussians = gy[:, :, None] * gx[:, None, :]  # m h w
+    heat = torch.zeros(num_classes, h, w, device=device)
+    for c in range(num_classes):
+        mine = gaussians[classes == c]
+        if len(mine):
+            heat[c] = mine.amax(dim=0)
+    return heat
+
+
+def _task_of_class() -> tuple[list[int], list[int]]:
+    """For every detection class (devkit order): its task group and its index inside the group."""
+    task, local = [0] * len(DETECTION_CLASSES), [0] * len(DETECTION_CLASSES)
+    for t, group in enumerate(TASK_GROUPS):
+        for j, name in enumerate(group):
+            task[CLASS_INDEX[name]], local[CLASS_INDEX[name]] = t, j
+    return task, local
+
+
+TASK_OF_CLASS, LOCAL_INDEX = _task_of_class()
+
+
+def build_targets(
+    boxes: list[Tensor],
+    labels: list[Tensor],
+    grid: BevGrid,
+    cfg: LossConfig,
+    attributes: list[Tensor] | None = None,
+) -> list[TaskTargets]:
+    """Targets for every task group of ``TASK_GROUPS``.
+
+    boxes: per sample (M_b, 9) BEV-frame boxes; labels: per sample (M_b,) long into
+    DETECTION_CLASSES; attributes: per sample (M_b,) long (-1 = none) or None.
+    returns one :class:`TaskTargets` per task group, on the boxes' device.
+    """
+    if len(boxes) != len(labels) or (attributes is not None and len(attributes) != len(boxes)):
+        raise ValueError("boxes, labels, attributes: expected one tensor per sample each")
+    h, w = grid.shape
+    per_task: list[list[tuple[Tensor, ...]]] = [[] for _ in TASK_GROUPS]
+    for b, (box, label) in enumerate(zip(boxes, labels)):
+        if box.dim() != 2 or box.shape[1] != BOX_DIM or label.shape != box.shape[:1]:
+            raise ValueError(f"boxes[{b}], labels[{b}]: expected (M, {BOX_DIM}) and (M,), got {tuple(box.shape)}, {tuple(label.shape)}")
+        if len(label) and (label.min() < 0 or label.max() >= len(DETECTION_CLASSES)):
+            raise ValueError(f"labels[{b}]: expected indices into DETECTION_CLASSES, got {label.tolist()}")
+        attr = attributes[b] if attributes is not None else torch.full_like(label, -1)
+        cells, code, inside = box_coder.encode(box.float(), grid)
+        task = torch.tensor(TASK_OF_CLASS, device=box.device)[label]
+        local = torch.tensor(LOCAL_INDEX, device=box.device)[label]
+        radius = gaussian_radius(box[:, L].float() / grid.resolution, box[:, W].float() / grid.resolution, cfg.gaussian_overlap)
+        radius = radius.to(torch.long).clamp(min=cfg.min_radius)  # int() truncation, as CenterPoint
+        for t, group in enumerate(TASK_GROUPS):
+            keep = torch.nonzero((task == t) & inside).flatten()[: cfg.max_objects]
+            heat = draw_heatmap(local[keep], cells[keep], radius[keep], len(group), (h, w))
+            per_task[t].append((heat, cells[keep, 1] * w + cells[keep, 0], code[keep], attr[keep]))
+    return [_collate(items, boxes[0].device if boxes else torch.device("cpu")) for items in per_task]
+
+
+def _collate(items: list[tuple[Tensor, ...]], device: torch.device) -> TaskTargets:
+    """Pad per-sample (heat, index, code, attr) of one task to K = max objects."""
+    k = max((len(index) for _, index, _, _ in items), default=0)
+    bsz = len(items)
+    index = torch.zeros(bsz, k, dtype=torch.long, device=device)
+    mask = torch.zeros(bsz, k, dtype=torch.bool, device=device)
+    code = torch.zeros(bsz, k, box_coder.CODE_DIM, device=device)
+    attribute = torch.full((bsz, k), -1, dtype=torch.long, device=device)
+    for b, (_, idx, cod, attr) in enumerate(items):
+        n = len(idx)
+        index[b, :n], mask[b, :n], code[b, :n], attribute[b, :n] = idx, True, cod, attr
+    valid = mask[..., None] & torch.isfinite(code)
+    return TaskTargets(
+        heatmap=torch.stack([heat for heat, _, _, _ in items]),
+        index=index,
+        mask=mask,
+        code=torch.nan_to_num(code, nan=0.0, posinf=0.0, neginf=0.0),
+        code_valid=valid,
+        attribute=attribute,
+    )

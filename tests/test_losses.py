@@ -1,0 +1,148 @@
+"""Gaussian focal, L1 box, attribute and map BCE losses against hand values and slow references."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from ego3rt.classes import CLASS_INDEX, MAP_CLASSES, TASK_GROUPS
+from ego3rt.geometry.grid import BevGrid
+from ego3rt.train import box_coder
+from ego3rt.train.loss_config import LossConfig
+from ego3rt.train.losses import DetectionLoss, SegmentationLoss, gaussian_focal_loss, group_name
+from ego3rt.train.targets import build_targets
+
+GRID = BevGrid(-4.8, 4.8, -4.8, 4.8, 0.6)  # 16 x 16
+
+
+def slow_focal(logits: torch.Tensor, target: torch.Tensor, alpha: float, gamma: float) -> float:
+    total = 0.0
+    for x, y in zip(logits.flatten().tolist(), target.flatten().tolist()):
+        p = min(max(1 / (1 + math.exp(-x)), 1e-4), 1 - 1e-4)
+        total += -((1 - p) ** alpha) * math.log(p) if y == 1 else -((1 - y) ** gamma) * p**alpha * math.log(1 - p)
+    return total
+
+
+def head_maps(b: int, n_cls: int, attr: bool = False, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    h, w = GRID.shape
+    shapes = {"heatmap": n_cls, "reg": 2, "height": 1, "dim": 3, "rot": 2, "vel": 2} | ({"attr": 8} if attr else {})
+    return {k: torch.randn(b, c, h, w, generator=g).requires_grad_() for k, c in shapes.items()}
+
+
+def sample_batch():
+    boxes = [
+        torch.tensor([[1.0, -2.0, 0.8, 4.5, 1.9, 1.6, 0.4, 3.0, float("nan")],
+                      [-3.0, 2.5, 1.0, 0.7, 0.7, 1.8, -2.0, 0.5, 0.2]]),
+        torch.tensor([[0.3, 0.3, 1.5, 10.0, 2.8, 3.5, 1.0, 0.0, 0.0],
+                      [-2.0, -3.1, 0.7, 4.0, 2.0, 1.5, 3.0, -1.0, 2.0]]),
+    ]
+    labels = [torch.tensor([CLASS_INDEX["car"], CLASS_INDEX["pedestrian"]]),
+              torch.tensor([CLASS_INDEX["bus"], CLASS_INDEX["car"]])]
+    attributes = [torch.tensor([6, 0]), torch.tensor([-1, 5])]
+    return boxes, labels, attributes
+
+
+def test_focal_hand_values():
+    # p = 0.5 at a peak: -(0.5)^2 log 0.5; at target 0.5: -(0.5)^4 (0.5)^2 log 0.5
+    assert gaussian_focal_loss(torch.zeros(1, 1, 1, 1), torch.ones(1, 1, 1, 1)).item() == pytest.approx(0.25 * math.log(2))
+    assert gaussian_focal_loss(torch.zeros(1, 1, 1, 1), torch.full((1, 1, 1, 1), 0.5)).item() == pytest.approx(
+        0.0625 * 0.25 * math.log(2))
+
+
+def test_focal_matches_slow_reference_and_clamps():
+    boxes, labels, _ = sample_batch()
+    target = build_targets(boxes, labels, GRID, LossConfig())[0].heatmap
+    logits = torch.randn(target.shape, generator=torch.Generator().manual_seed(2)) * 4
+    logits[0, 0, 0, 0] = 30.0  # clamped at 1 - 1e-4: finite loss
+    got = gaussian_focal_loss(logits, target, 2.0, 4.0).item()
+    assert got == pytest.approx(slow_focal(logits, target, 2.0, 4.0), rel=1e-5)
+
+
+def test_detection_loss_hand_checked_box_term():
+    """All-zero regression maps: box loss = 0.25 * sum_c w_c |code_c| / (objects + 1e-4), NaN targets skipped."""
+    boxes, labels, attributes = sample_batch()
+    cfg = LossConfig()
+    targets = build_targets(boxes, labels, GRID, cfg, attributes)
+    det = [{k: torch.zeros_like(v) for k, v in head_maps(2, len(g)).items()} for g in TASK_GROUPS]
+    losses = DetectionLoss(cfg)(det, targets)
+    _, code0, _ = box_coder.encode(boxes[0][:1], GRID)
+    _, code1, _ = box_coder.encode(boxes[1][1:], GRID)
+    weights = torch.tensor(cfg.code_weights)
+    expected = 0.25 * ((code0[0, :9].abs() * weights[:9]).sum() + (code1[0].abs() * weights).sum()) / (2 + 1e-4)
+    assert losses["det.car.box"].item() == pytest.approx(expected.item(), rel=1e-5)
+    assert torch.isfinite(losses["det.total"])
+    assert losses["det.total"].item() == pytest.approx(sum(v.item() for k, v in losses.items() if k != "det.total"), rel=1e-6)
+    assert losses["det.truck+construction_vehicle.box"].item() == 0.0  # no trucks
+
+
+def test_perfect_regression_gives_zero_box_loss_and_focal_is_normalised_by_positives():
+    boxes, labels, attributes = sample_batch()
+    cfg = LossConfig()
+    targets = build_targets(boxes, labels, GRID, cfg, attributes)
+    det = []
+    for group, target in zip(TASK_GROUPS, targets):
+        head = head_maps(2, len(group))
+        dense = {k: torch.zeros_like(v) for k, v in head.items()}
+        for b in range(2):
+            n = int(target.mask[b].sum())
+            index = target.index[b, :n]
+            cells = torch.stack([index % GRID.shape[1], index // GRID.shape[1]], -1)
+            for k, v in box_coder.paint_code(cells, target.code[b, :n], GRID).items():
+                dense[k][b] = v[0]
+        dense["heatmap"] = head["heatmap"].detach()
+        det.append(dense)
+    losses = DetectionLoss(cfg)(det, targets)
+    for group in TASK_GROUPS:
+        assert losses[f"det.{group_name(group)}.box"].item() == pytest.approx(0.0, abs=1e-6)
+    focal = gaussian_focal_loss(det[0]["heatmap"], targets[0].heatmap)
+    assert losses["det.car.heatmap"].item() == pytest.approx(focal.item() / 2, rel=1e-6)  # two cars
+
+
+def test_gradients_reach_every_head_map():
+    boxes, labels, attributes = sample_batch()
+    targets = build_targets(boxes, labels, GRID, LossConfig(), attributes)
+    det = [head_maps(2, len(g), attr=True, seed=i) for i, g in enumerate(TASK_GROUPS)]
+    losses = DetectionLoss(LossConfig())(det, targets)
+    losses["det.total"].backward()
+    car = det[0]
+    ix, iy = box_coder.encode(boxes[0][:1], GRID)[0][0].tolist()
+    for name, tensor in car.items():
+        assert tensor.grad is not None and torch.isfinite(tensor.grad).all(), name
+        assert tensor.grad[0, :, iy, ix].abs().sum() > 0, name
+    # the car's vy target is NaN: no gradient into that channel, vx does get one
+    assert car["vel"].grad[0, 1, iy, ix] == 0 and car["vel"].grad[0, 0, iy, ix] != 0
+    assert "det.car.attr" in losses and losses["det.barrier+traffic_cone.attr"].item() == 0.0
+
+
+def test_attribute_loss_is_cross_entropy_at_centres():
+    boxes, labels, attributes = sample_batch()
+    cfg = LossConfig(attribute_weight=1.0)
+    targets = build_targets(boxes, labels, GRID, cfg, attributes)
+    det = [head_maps(2, len(g), attr=True, seed=i) for i, g in enumerate(TASK_GROUPS)]
+    losses = DetectionLoss(cfg)(det, targets)
+    (ix0, iy0), (ix1, iy1) = box_coder.encode(torch.cat([boxes[0][:1], boxes[1][1:]]), GRID)[0].tolist()
+    logits = torch.stack([det[0]["attr"][0, :, iy0, ix0], det[0]["attr"][1, :, iy1, ix1]])
+    expected = F.cross_entropy(logits, torch.tensor([6, 5]))
+    assert losses["det.car.attr"].item() == pytest.approx(expected.item(), rel=1e-6)
+
+
+def test_segmentation_loss_per_class_weights_and_valid_mask():
+    g = torch.Generator().manual_seed(0)
+    seg = torch.randn(2, 5, 6, 7, generator=g)
+    maps = (torch.rand(2, 5, 6, 7, generator=g) > 0.5).float()
+    weights = (1.0, 2.0, 0.5, 1.0, 3.0)
+    losses = SegmentationLoss(LossConfig(seg_weights=weights))(seg, maps)
+    for c, name in enumerate(MAP_CLASSES):
+        expected = weights[c] * F.binary_cross_entropy(torch.sigmoid(seg[:, c]), maps[:, c])
+        assert losses[f"seg.{name}"].item() == pytest.approx(expected.item(), rel=1e-5)
+    valid = torch.zeros(2, 1, 6, 7)
+    valid[:, :, :3] = 1
+    masked = SegmentationLoss(LossConfig())(seg, maps, valid)
+    expected = F.binary_cross_entropy(torch.sigmoid(seg[:, 0, :3]), maps[:, 0, :3])
+    assert masked["seg.drivable_area"].item() == pytest.approx(expected.item(), rel=1e-5)
+    with pytest.raises(ValueError, match="seg, maps"):
+        SegmentationLoss(LossConfig())(seg, maps[:, :4])
