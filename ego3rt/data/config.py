@@ -1,19 +1,63 @@
-"""Dataset and image-preprocessing settings."""
+"""Dataset and image-preprocessing settings (defaults: the real nuScenes and the authors' input pipeline)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 NUSCENES_CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
 
 
 @dataclass(frozen=True)
 class DataConfig:
+    """Where the data is and how an image becomes a network input.
+
+    Image pipeline (geometry folded into the intrinsics, see :mod:`ego3rt.data.images`)::
+
+        source (H0, W0) --resize--> resize_hw --crop--> crop_hw --pad right/bottom--> multiple of pad_divisor
+
+    Official: 1600x900 -> 1500x900 (fx, cx * 0.9375) -> pad to 1504x928, caffe BGR, std 1.
+    """
+
     dataroot: str = ""
     version: str = "v1.0-trainval"
     train_split: str = "train"
     val_split: str = "val"
     cameras: tuple[str, ...] = NUSCENES_CAMERAS
-    # Images are resized to resize_hw, then padded (right/bottom) to a multiple of pad_divisor.
+    # Images are resized to resize_hw (H, W), optionally cropped to crop_hw, then padded
+    # (right/bottom) to a multiple of pad_divisor.
     resize_hw: tuple[int, int] = (900, 1500)
+    # (H, W) crop after resizing; None keeps the whole image. Evaluation crops at the bottom
+    # centre; training crops at a random offset when random_crop is true.
+    crop_hw: tuple[int, int] | None = None
+    random_crop: bool = False
     pad_divisor: int = 32
+    # "caffe": BGR, minus mean, std 1 (the authors' ResNet); "imagenet": RGB in [0, 1], ImageNet mean/std.
+    normalization: Literal["caffe", "imagenet"] = "caffe"
+    # Photometric distortion in training (mmdet's PhotoMetricDistortion: brightness +-32/255,
+    # contrast and saturation in [0.5, 1.5], hue +-18 deg); never touches the geometry.
+    photometric: bool = True
+    brightness: float = 32.0 / 255.0
+    contrast: float = 0.5
+    saturation: float = 0.5
+    hue: float = 18.0 / 360.0
+    # BEV map targets from the map expansion; when the root has no maps/expansion folder
+    # the batch's maps are None.
+    maps: bool = True
+    # Index cache folder; "" means $EGO3RT_CACHE, else <dataroot>/.ego3rt_cache.
+    cache_dir: str = ""
+    # Skip samples with bad input (with a warning and a count) instead of raising.
+    skip_bad: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.cameras:
+            raise ValueError("cameras: expected at least one camera channel")
+        if min(self.resize_hw) <= 0:
+            raise ValueError(f"resize_hw: expected positive (H, W), got {self.resize_hw}")
+        if self.crop_hw is not None and (min(self.crop_hw) <= 0 or self.crop_hw[0] > self.resize_hw[0] or self.crop_hw[1] > self.resize_hw[1]):
+            raise ValueError(f"crop_hw: expected positive (H, W) no larger than resize_hw {self.resize_hw}, got {self.crop_hw}")
+        if self.pad_divisor <= 0:
+            raise ValueError(f"pad_divisor: expected a positive integer, got {self.pad_divisor}")
+
+    def split(self, train: bool) -> str:
+        return self.train_split if train else self.val_split

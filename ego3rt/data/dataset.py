@@ -1,0 +1,98 @@
+"""``NuScenesDataset``: samples of any nuScenes-format root (real or synthetic) from its cached index.
+
+The devkit is only used to build the index (:mod:`ego3rt.data.index`); ``dataset[i]`` reads
+the images and the cached records, so training never queries the devkit per step.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import torch
+from torch.utils.data import Dataset
+
+from ego3rt.data.batch import Sample
+from ego3rt.data.images import normalize, pad_to, photometric, plan_geometry, read_image
+from ego3rt.data.index import Index, load_index
+from ego3rt.errors import UserError
+from ego3rt.geometry.camera_rig import CameraRig
+
+
+class NuScenesDataset(Dataset):
+    """Samples of ``split`` under ``cfg.data`` on ``cfg.grid``.
+
+    train: random crop (if configured) and photometric distortion. skip_bad (or
+    ``cfg.data.skip_bad``): samples with bad input are skipped with a warning and counted
+    (``self.skipped`` at index time, ``self.bad_loads`` for images that fail to decode,
+    which are replaced by the next good sample), instead of raising UserError.
+    """
+
+    def __init__(self, cfg, split: str, train: bool, skip_bad: bool = False) -> None:
+        self.cfg = cfg
+        self.split = split
+        self.train = train
+        self.skip_bad = skip_bad or cfg.data.skip_bad
+        self.root = Path(cfg.data.dataroot)
+        self.index: Index = load_index(cfg, split, self.skip_bad)
+        self.bad_loads = 0
+
+    @property
+    def skipped(self) -> list[str]:
+        """Messages of the samples the index left out (only with skip_bad)."""
+        return self.index.skipped
+
+    @property
+    def records(self) -> list[dict]:
+        return self.index.records
+
+    def __len__(self) -> int:
+        return len(self.index.records)
+
+    def __getitem__(self, i: int) -> Sample:
+        if not self.skip_bad:
+            return self.load(i)
+        for step in range(len(self)):
+            j = (i + step) % len(self)
+            try:
+                return self.load(j)
+            except UserError as error:
+                self.bad_loads += 1
+                warnings.warn(f"skip_bad: {error} (sample {j} skipped; {self.bad_loads} bad loads so far in this process)", stacklevel=2)
+        raise UserError(f"split '{self.split}': no sample could be loaded")
+
+    def load(self, i: int) -> Sample:
+        """Sample i, raising UserError on bad input."""
+        record = self.index.records[i]
+        data = self.cfg.data
+        images, intrinsics, poses, size = [], [], [], None
+        for cam in record["images"]:
+            geometry = plan_geometry(cam["hw"], data, self.train)
+            image = geometry.apply(read_image(self.root / cam["filename"], cam["hw"]))  # 3 hc wc uint8
+            if self.train and data.photometric:
+                image = photometric(image, data)
+            images.append(pad_to(normalize(image, data.normalization), geometry.padded_hw))
+            intrinsics.append(geometry.intrinsics(cam["intrinsic"]))
+            poses.append(cam["bev_from_cam"])
+            if size is not None and size != geometry.padded_hw:
+                raise UserError(f"sample {record['token']}: cameras give different input sizes {size} and {geometry.padded_hw}")
+            size = geometry.padded_hw
+        n = len(images)
+        cameras = CameraRig(
+            intrinsics=torch.stack(intrinsics).float()[None],  # 1 n 3 3
+            ego_from_cam=torch.stack(poses).float()[None],  # 1 n 4 4
+            image_size=size,
+            valid=torch.ones(1, n, dtype=torch.bool),
+        )
+        maps = self.index.map_of(i)
+        return Sample(
+            images=torch.stack(images),  # n 3 h w
+            cameras=cameras,
+            boxes=record["boxes"].float(),
+            labels=record["labels"].clone(),
+            attributes=record["attributes"].clone(),
+            maps=None if maps is None else torch.from_numpy(maps).float(),
+            sample_token=record["token"],
+            global_from_bev=record["global_from_bev"].clone(),
+            camera_names=[cam["channel"] for cam in record["images"]],
+        )

@@ -1,0 +1,195 @@
+"""The dataset index: per-sample records and rasterised map masks, built once and cached.
+
+Layout: ``<cache>/<version>_<split>_<fingerprint[:16]>/`` with ``index.pt`` (records, the
+full fingerprint, skipped samples) and ``maps.npy`` ((S, 5, Hs, ceil(Ws / 8)) uint8, bits packed
+along the last axis, memory-mapped by every worker). ``<cache>`` is ``data.cache_dir``, else
+``$EGO3RT_CACHE``, else ``<dataroot>/.ego3rt_cache``.
+
+The fingerprint covers the size and mtime of every table (and ``splits.json`` and the map
+files), the dataroot, version, split, grid and cameras. A changed table or grid gives another
+folder, so a stale index is never read; the fingerprint stored inside is checked again on load.
+A folder appears only complete (written to a temporary name, then renamed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ego3rt.classes import MAP_CLASSES
+from ego3rt.data.maps import map_targets
+from ego3rt.data.records import sample_record
+from ego3rt.data.tables import map_folder, open_map, open_nuscenes, split_scenes, table_files
+from ego3rt.errors import UserError
+
+INDEX_FORMAT = 1
+
+
+@dataclass
+class Index:
+    """records: one dict per sample (see :func:`ego3rt.data.records.sample_record`); maps: packed masks or None."""
+
+    records: list[dict[str, Any]]
+    maps: np.ndarray | None
+    map_hw: tuple[int, int]
+    path: Path
+    skipped: list[str]
+    built: bool
+
+    def map_of(self, i: int) -> np.ndarray | None:
+        """(5, Hs, Ws) uint8 in {0, 1} of record i, or None without maps."""
+        if self.maps is None:
+            return None
+        return np.unpackbits(self.maps[i], axis=-1, count=self.map_hw[1])
+
+
+def _stat(path: Path) -> list[Any]:
+    st = path.stat()
+    return [path.name, st.st_size, st.st_mtime_ns]
+
+
+def fingerprint(cfg, split: str) -> str:
+    """sha256 over what the index depends on (see the module docstring)."""
+    root = Path(cfg.data.dataroot).resolve()
+    maps_dir = map_folder(root)
+    maps = sorted(_stat(p) for p in maps_dir.glob("*.json")) if cfg.data.maps and maps_dir.is_dir() else None
+    content = {
+        "format": INDEX_FORMAT,
+        "dataroot": str(root),
+        "version": cfg.data.version,
+        "split": split,
+        "tables": [_stat(p) for p in table_files(root, cfg.data.version)],
+        "maps": maps,
+        "grid": dataclasses.asdict(cfg.grid),
+        "cameras": list(cfg.data.cameras),
+    }
+    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
+
+
+def cache_root(cfg) -> Path:
+    if cfg.data.cache_dir:
+        return Path(cfg.data.cache_dir)
+    if os.environ.get("EGO3RT_CACHE"):
+        return Path(os.environ["EGO3RT_CACHE"])
+    return Path(cfg.data.dataroot) / ".ego3rt_cache"
+
+
+def index_path(cfg, split: str) -> Path:
+    return cache_root(cfg) / f"{cfg.data.version}_{split}_{fingerprint(cfg, split)[:16]}"
+
+
+def _report_skipped(skipped: list[str], total: int, skip_bad: bool, where: Path) -> None:
+    if not skipped:
+        return
+    if not skip_bad:
+        raise UserError(skipped[0])
+    warnings.warn(f"skip_bad: skipped {len(skipped)} of {total} samples with bad input (first: {skipped[0]}); index {where}", stacklevel=3)
+
+
+def _load(path: Path, expected: str) -> Index | None:
+    file = path / "index.pt"
+    if not file.is_file():
+        return None
+    try:
+        data = torch.load(file, weights_only=True)
+    except Exception:  # noqa: BLE001 - an unreadable cache is rebuilt, never trusted
+        return None
+    if data.get("fingerprint") != expected or data.get("format") != INDEX_FORMAT:
+        return None
+    maps = np.load(path / "maps.npy", mmap_mode="r") if data["has_maps"] else None
+    return Index(data["records"], maps, tuple(data["map_hw"]), path, list(data["skipped"]), built=False)
+
+
+def build_index(cfg, split: str, skip_bad: bool = False) -> Index:
+    """Read every sample of ``split`` with the devkit, rasterise the maps, and write the cache folder."""
+    from tqdm import tqdm
+
+    root = cfg.data.dataroot
+    if not root:
+        raise UserError("data.dataroot: not set (expected the folder holding the nuScenes-format tables)")
+    expected = fingerprint(cfg, split)
+    final = cache_root(cfg) / f"{cfg.data.version}_{split}_{expected[:16]}"
+    nusc = open_nuscenes(root, cfg.data.version)
+    names = set(split_scenes(nusc, split))
+    known = {s["name"] for s in nusc.scene}
+    missing = sorted(names - known)
+    if missing:
+        raise UserError(f"split '{split}': scenes {', '.join(missing[:5])} are not in {Path(root) / cfg.data.version}/scene.json")
+    tokens = [s["token"] for s in nusc.sample if nusc.get("scene", s["scene_token"])["name"] in names]
+    if not tokens:
+        raise UserError(f"split '{split}': has no samples in {Path(root) / cfg.data.version}")
+    use_maps = cfg.data.maps and map_folder(root).is_dir()
+    if cfg.data.maps and not use_maps:
+        warnings.warn(f"{map_folder(root)}: no map expansion, so the batches carry no map targets", stacklevel=2)
+    grid = cfg.grid.seg
+    map_hw = grid.shape
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserError(f"{final.parent}: cannot create the index cache ({error.strerror}); set data.cache_dir or $EGO3RT_CACHE") from None
+    tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    maps = None
+    if use_maps:
+        shape = (len(tokens), len(MAP_CLASSES), map_hw[0], (map_hw[1] + 7) // 8)
+        maps = np.lib.format.open_memmap(tmp / "maps.npy", mode="w+", dtype=np.uint8, shape=shape)
+    records, skipped, map_apis = [], [], {}
+    for token in tqdm(tokens, desc=f"index {split}", disable=len(tokens) < 200, leave=False):
+        try:
+            record = sample_record(nusc, token, cfg.data.cameras, cfg.grid.det)
+            if maps is not None:
+                key = record["location"]
+                if key not in map_apis:
+                    map_apis[key] = open_map(root, key, record["log_token"])
+                mask = map_targets(map_apis[key], record["global_from_bev"].numpy(), grid)
+                maps[len(records)] = np.packbits(mask, axis=-1)
+        except UserError as error:
+            if not skip_bad:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
+            skipped.append(str(error))
+            continue
+        records.append(record)
+    if maps is not None:
+        maps.flush()
+        del maps
+    data = {"format": INDEX_FORMAT, "fingerprint": expected, "records": records, "skipped": skipped,
+            "has_maps": use_maps, "map_hw": list(map_hw)}
+    torch.save(data, tmp / "index.pt")
+    try:
+        os.rename(tmp, final)
+    except OSError:  # another process finished the same index first, or a stale folder is in the way
+        if _load(final, expected) is None:
+            shutil.rmtree(final, ignore_errors=True)
+            os.rename(tmp, final)
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
+    index = _load(final, expected)
+    assert index is not None
+    index.built = True
+    _report_skipped(skipped, len(tokens), skip_bad, final)
+    return index
+
+
+def load_index(cfg, split: str, skip_bad: bool = False, rebuild: bool = False) -> Index:
+    """The cached index of (dataset, split, grid, cameras), built first when missing or stale."""
+    if not cfg.data.dataroot:
+        raise UserError("data.dataroot: not set (expected the folder holding the nuScenes-format tables)")
+    expected = fingerprint(cfg, split)
+    path = cache_root(cfg) / f"{cfg.data.version}_{split}_{expected[:16]}"
+    index = None if rebuild else _load(path, expected)
+    if index is None:
+        return build_index(cfg, split, skip_bad)
+    _report_skipped(index.skipped, len(index.records) + len(index.skipped), skip_bad, path)
+    return index

@@ -1,0 +1,61 @@
+"""``build_loader``: a DataLoader over NuScenesDataset with workers, pinned memory, seeded workers, DDP."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, SequentialSampler
+
+from ego3rt.data.batch import collate
+from ego3rt.data.dataset import NuScenesDataset
+from ego3rt.errors import UserError
+
+
+def seed_worker(worker_id: int) -> None:
+    """Seed Python's and NumPy's generators from the worker's torch seed (base seed + worker id)."""
+    seed = torch.initial_seed() % 2**32
+    random.seed(seed)
+    np.random.seed(seed)
+
+
+def build_loader(cfg, split: str, train: bool, batch_size: int, workers: int = 0, distributed: bool = False,
+                 seed: int = 0, dataset: NuScenesDataset | None = None) -> DataLoader:
+    """DataLoader of :class:`~ego3rt.data.batch.Batch` for ``split``.
+
+    Shuffled (and last partial batch dropped) when ``train``. Under an initialised
+    torch.distributed group (or ``distributed=True``, which requires one) a DistributedSampler
+    splits the data over ranks; call ``loader.sampler.set_epoch(epoch)`` every epoch (a no-op
+    helper ``set_epoch`` is not needed for the other samplers: check ``hasattr``). Workers are
+    seeded from ``seed`` (and the rank), so a run is reproducible.
+    """
+    if batch_size <= 0:
+        raise UserError(f"batch_size: expected a positive integer, got {batch_size}")
+    if workers < 0:
+        raise UserError(f"workers: expected 0 or more, got {workers}")
+    dataset = dataset or NuScenesDataset(cfg, split, train)
+    ddp = dist.is_available() and dist.is_initialized()
+    if distributed and not ddp:
+        raise UserError("distributed: torch.distributed is not initialised (launch with torchrun)")
+    rank = dist.get_rank() if ddp else 0
+    generator = torch.Generator().manual_seed(seed + 1000 * rank)
+    if ddp:
+        sampler = DistributedSampler(dataset, shuffle=train, seed=seed, drop_last=train)
+    elif train:
+        sampler = RandomSampler(dataset, generator=generator)
+    else:
+        sampler = SequentialSampler(dataset)
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        sampler=sampler,
+        num_workers=workers,
+        collate_fn=collate,
+        pin_memory=torch.cuda.is_available(),
+        drop_last=train,
+        worker_init_fn=seed_worker,
+        generator=generator,
+        persistent_workers=workers > 0,
+    )

@@ -1,0 +1,135 @@
+"""Per-sample metadata read once from the devkit: cameras, poses, filtered boxes (the index's rows).
+
+Every pose is composed through the global frame with
+:func:`ego3rt.geometry.nuscenes_poses.bev_from_sensor`; boxes are converted with
+:func:`ego3rt.geometry.boxes.boxes_from_nuscenes` and filtered as the official evaluation
+does: categories outside the 10 detection classes, boxes whose centre is outside the BEV
+range, and boxes with zero lidar + radar points are left out.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+from PIL import Image
+
+from ego3rt.classes import ATTRIBUTE_INDEX, CLASS_INDEX
+from ego3rt.errors import UserError
+from ego3rt.geometry.boxes import boxes_from_nuscenes
+from ego3rt.geometry.grid import BevGrid
+from ego3rt.geometry.nuscenes_poses import bev_from_sensor, global_from_bev
+from ego3rt.geometry.transforms import rigid_inverse
+
+LIDAR = "LIDAR_TOP"
+
+
+def _check_rotation(record: dict[str, Any], what: str) -> None:
+    q = record.get("rotation")
+    if not isinstance(q, (list, tuple)) or len(q) != 4 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in q):
+        raise UserError(f"{what}: rotation must be a quaternion (w, x, y, z), got {q!r}")
+    norm = math.sqrt(sum(v * v for v in q))
+    if abs(norm - 1.0) > 1e-3:
+        raise UserError(f"{what}: rotation is not a rotation (expected a unit quaternion (w, x, y, z), its norm is {norm:.4f})")
+
+
+def _intrinsic(calib: dict[str, Any], what: str) -> torch.Tensor:
+    k = calib.get("camera_intrinsic")
+    try:
+        matrix = torch.tensor(k, dtype=torch.float64)
+    except (TypeError, ValueError):
+        matrix = None
+    if matrix is None or matrix.shape != (3, 3) or not torch.isfinite(matrix).all() or matrix[0, 0] <= 0 or matrix[1, 1] <= 0 \
+            or matrix[2].tolist() != [0.0, 0.0, 1.0]:
+        raise UserError(f"{what}: camera_intrinsic must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {k!r}")
+    return matrix
+
+
+def image_record(nusc, sample: dict[str, Any], channel: str, lidar_pose: dict[str, Any]) -> dict[str, Any]:
+    """One camera of a sample: file, size, intrinsics (3, 3) and bev_from_cam (4, 4), float64; checked."""
+    token = sample["data"].get(channel)
+    if token is None:
+        present = ", ".join(sorted(c for c in sample["data"] if c.startswith("CAM")))
+        raise UserError(f"sample {sample['token']}: has no {channel} (its cameras: {present or 'none'}); configured in data.cameras")
+    sd = nusc.get("sample_data", token)
+    calib = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+    pose = nusc.get("ego_pose", sd["ego_pose_token"])
+    _check_rotation(calib, f"calibrated_sensor {calib['token']} ({channel})")
+    _check_rotation(pose, f"ego_pose {pose['token']} ({channel})")
+    intrinsic = _intrinsic(calib, f"calibrated_sensor {calib['token']} ({channel})")
+    path = Path(nusc.dataroot) / sd["filename"]
+    if not path.is_file():
+        raise UserError(f"{path}: missing image of sample_data {token} ({channel})")
+    try:
+        with Image.open(path) as image:  # reads the header only
+            width, height = image.size
+    except OSError as error:
+        raise UserError(f"{path}: not a readable image ({error})") from None
+    if (height, width) != (sd["height"], sd["width"]):
+        raise UserError(f"{path}: image is {width}x{height} but sample_data {token} says {sd['width']}x{sd['height']}")
+    return {
+        "channel": channel,
+        "filename": sd["filename"],
+        "hw": (int(sd["height"]), int(sd["width"])),
+        "intrinsic": intrinsic,
+        "bev_from_cam": bev_from_sensor(calib, pose, lidar_pose),
+        "sample_data_token": token,
+    }
+
+
+def box_targets(nusc, sample: dict[str, Any], bev_from_global: torch.Tensor, grid: BevGrid) -> dict[str, Any]:
+    """Filtered boxes (M, 9) float64 in the BEV frame, labels (M,), attributes (M,) (-1: none), tokens."""
+    from nuscenes.eval.detection.utils import category_to_detection_name
+
+    rows, labels, attributes, tokens = [], [], [], []
+    for ann_token in sample["anns"]:
+        ann = nusc.get("sample_annotation", ann_token)
+        name = category_to_detection_name(ann["category_name"])
+        if name is None or ann["num_lidar_pts"] + ann["num_radar_pts"] == 0:
+            continue
+        _check_rotation(ann, f"sample_annotation {ann_token}")
+        velocity = nusc.box_velocity(ann_token)[:2]  # global (vx, vy), NaN when the devkit cannot estimate it
+        rows.append([*ann["translation"], *ann["size"], *ann["rotation"], *velocity])
+        attribute = -1
+        if ann["attribute_tokens"]:
+            attribute = ATTRIBUTE_INDEX.get(nusc.get("attribute", ann["attribute_tokens"][0])["name"], -1)
+        labels.append(CLASS_INDEX[name])
+        attributes.append(attribute)
+        tokens.append(ann_token)
+    if rows:
+        table = torch.tensor(rows, dtype=torch.float64)
+        boxes = boxes_from_nuscenes(table[:, 0:3], table[:, 3:6], table[:, 6:10], table[:, 10:12], bev_from_global)
+    else:
+        boxes = torch.zeros(0, 9, dtype=torch.float64)
+    keep = grid.contains(boxes[:, :2])
+    return {
+        "boxes": boxes[keep],
+        "labels": torch.tensor(labels, dtype=torch.long).reshape(-1)[keep],
+        "attributes": torch.tensor(attributes, dtype=torch.long).reshape(-1)[keep],
+        "annotation_tokens": [t for t, k in zip(tokens, keep.tolist()) if k],
+    }
+
+
+def sample_record(nusc, sample_token: str, cameras: tuple[str, ...], grid: BevGrid) -> dict[str, Any]:
+    """Everything the dataset needs about one sample, without the map (see :mod:`ego3rt.data.index`)."""
+    sample = nusc.get("sample", sample_token)
+    if LIDAR not in sample["data"]:
+        raise UserError(f"sample {sample_token}: has no {LIDAR} (needed for the BEV frame)")
+    lidar_sd = nusc.get("sample_data", sample["data"][LIDAR])
+    lidar_pose = nusc.get("ego_pose", lidar_sd["ego_pose_token"])
+    _check_rotation(lidar_pose, f"ego_pose {lidar_pose['token']} ({LIDAR})")
+    pose = global_from_bev(lidar_pose)
+    images = [image_record(nusc, sample, channel, lidar_pose) for channel in cameras]
+    scene = nusc.get("scene", sample["scene_token"])
+    log = nusc.get("log", scene["log_token"])
+    return {
+        "token": sample_token,
+        "scene": scene["name"],
+        "location": log["location"],
+        "log_token": log["token"],
+        "global_from_bev": pose,
+        "images": images,
+        **box_targets(nusc, sample, rigid_inverse(pose), grid),
+    }
