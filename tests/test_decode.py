@@ -1,0 +1,141 @@
+"""Decoding: ideal head maps give the boxes back; circle NMS equals a slow reference; attributes."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from ego3rt.classes import ATTRIBUTE_INDEX, CLASS_INDEX, TASK_GROUPS
+from ego3rt.geometry.grid import BevGrid
+from ego3rt.train import box_coder
+from ego3rt.train.attributes import attributes_from_logits, default_attributes
+from ego3rt.train.decode import circle_nms, decode_detections
+from ego3rt.train.loss_config import DecodeConfig
+from ego3rt.train.targets import TASK_OF_CLASS, LOCAL_INDEX
+
+GRID = BevGrid(-6.0, 6.0, -6.0, 6.0, 0.6)  # 20 x 20
+LOW = -12.0  # logit of "nothing here": sigmoid ~ 6e-6
+
+
+def slow_circle_nms(xy: list[tuple[float, float]], scores: list[float], radius: float, squared: bool) -> list[int]:
+    order = sorted(range(len(scores)), key=lambda i: -scores[i])
+    kept: list[int] = []
+    for i in order:
+        ok = True
+        for j in kept:
+            d2 = (xy[i][0] - xy[j][0]) ** 2 + (xy[i][1] - xy[j][1]) ** 2
+            if (d2 <= radius) if squared else (math.sqrt(d2) <= radius):
+                ok = False
+        if ok:
+            kept.append(i)
+    return kept
+
+
+def ideal_heads(boxes: torch.Tensor, labels: torch.Tensor, scores: torch.Tensor, attr: torch.Tensor | None = None):
+    """Head outputs (batch 1) that say exactly these boxes: logit(score) at the centre cells."""
+    h, w = GRID.shape
+    cells, code, _ = box_coder.encode(boxes, GRID)
+    det = []
+    for t, group in enumerate(TASK_GROUPS):
+        mine = torch.tensor([TASK_OF_CLASS[int(label)] == t for label in labels], dtype=torch.bool)
+        head = {k: v.clone() for k, v in box_coder.paint_code(cells[mine], code[mine], GRID).items()}
+        heat = torch.full((1, len(group), h, w), LOW)
+        local = torch.tensor([LOCAL_INDEX[int(label)] for label in labels[mine]], dtype=torch.long)
+        heat[0, local, cells[mine, 1], cells[mine, 0]] = torch.logit(scores[mine])
+        head["heatmap"] = heat
+        if attr is not None:
+            head["attr"] = torch.zeros(1, 8, h, w)
+            head["attr"][0, attr[mine], cells[mine, 1], cells[mine, 0]] = 5.0
+        det.append(head)
+    return det
+
+
+def test_circle_nms_matches_slow_reference():
+    g = torch.Generator().manual_seed(0)
+    xy = torch.rand(60, 2, generator=g) * 6
+    scores = torch.rand(60, generator=g)
+    for radius, squared in ((0.7, True), (2.0, True), (1.0, False), (0.3, False)):
+        got = circle_nms(xy, scores, radius, squared).tolist()
+        assert got == slow_circle_nms(xy.tolist(), scores.tolist(), radius, squared)
+    assert circle_nms(xy, scores, 2.0, True, max_keep=3).tolist() == slow_circle_nms(xy.tolist(), scores.tolist(), 2.0, True)[:3]
+    assert circle_nms(xy[:0], scores[:0], 1.0).numel() == 0
+
+
+def test_ideal_heads_decode_to_the_boxes():
+    boxes = torch.tensor([
+        [1.1, -2.3, 0.8, 4.5, 1.9, 1.6, 0.4, 3.0, 0.1],
+        [-3.7, 2.5, 1.0, 0.7, 0.6, 1.8, -2.0, 0.5, 0.2],
+        [4.0, 4.0, 1.5, 10.0, 2.8, 3.5, math.pi * 0.9, 0.0, 0.0],
+        [-5.0, -5.0, 0.4, 0.5, 0.5, 1.0, 0.0, 0.0, 0.0],
+    ])
+    labels = torch.tensor([CLASS_INDEX[n] for n in ("car", "pedestrian", "bus", "traffic_cone")])
+    scores = torch.tensor([0.9, 0.6, 0.75, 0.3])
+    out = decode_detections(ideal_heads(boxes, labels, scores), GRID, DecodeConfig())
+    assert len(out) == 1
+    got = out[0]
+    order = torch.tensor([0, 2, 1, 3])  # by score
+    torch.testing.assert_close(got.boxes, boxes[order], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(got.scores, scores[order], atol=1e-6, rtol=1e-6)
+    assert got.labels.tolist() == labels[order].tolist()
+    expected_attr = ["vehicle.moving", "vehicle.stopped", "pedestrian.moving", None]
+    assert got.attributes.tolist() == [ATTRIBUTE_INDEX[a] if a else -1 for a in expected_attr]
+
+
+def test_nms_per_class_radius_semantics_and_threshold():
+    """Two pedestrians 0.8 m apart: suppressed when 0.7 is a squared distance (0.64 <= 0.7), kept in metres.
+    A car at the same place as a pedestrian is another class and survives; low scores are dropped."""
+    boxes = torch.tensor([
+        [0.1, 0.1, 1.0, 0.7, 0.7, 1.8, 0.0, 0.0, 0.0],
+        [0.9, 0.1, 1.0, 0.7, 0.7, 1.8, 0.0, 0.0, 0.0],
+        [0.1, 0.1, 1.0, 4.0, 2.0, 1.5, 0.0, 0.0, 0.0],
+        [-4.0, 3.0, 1.0, 4.0, 2.0, 1.5, 0.0, 0.0, 0.0],
+    ])
+    labels = torch.tensor([CLASS_INDEX[n] for n in ("pedestrian", "pedestrian", "car", "car")])
+    scores = torch.tensor([0.8, 0.7, 0.5, 0.09])
+    heads = ideal_heads(boxes, labels, scores)
+    squared = decode_detections(heads, GRID, DecodeConfig())[0]
+    assert squared.scores.tolist() == pytest.approx([0.8, 0.5])
+    metres = decode_detections(heads, GRID, DecodeConfig(nms_distance="metres"))[0]
+    assert metres.scores.tolist() == pytest.approx([0.8, 0.7, 0.5])
+
+
+def test_max_per_class_and_per_sample():
+    xs = torch.arange(8) * 1.5 - 5.5
+    boxes = torch.zeros(8, 9)
+    boxes[:, 0], boxes[:, 3:6] = xs, 1.0
+    labels = torch.full((8,), CLASS_INDEX["car"])
+    scores = torch.linspace(0.9, 0.2, 8)
+    heads = ideal_heads(boxes, labels, scores)
+    assert len(decode_detections(heads, GRID, DecodeConfig())[0].scores) == 8
+    capped = decode_detections(heads, GRID, DecodeConfig(max_per_class=3))[0]
+    assert capped.scores.tolist() == pytest.approx(scores[:3].tolist())
+    assert len(decode_detections(heads, GRID, DecodeConfig(max_per_sample=5))[0].scores) == 5
+
+
+def test_attribute_head_is_used_when_present():
+    boxes = torch.tensor([[1.0, 1.0, 1.0, 1.8, 0.6, 1.7, 0.0, 5.0, 0.0], [-3.0, -3.0, 1.0, 4.0, 2.0, 1.5, 0.0, 0.0, 0.0]])
+    labels = torch.tensor([CLASS_INDEX["bicycle"], CLASS_INDEX["car"]])
+    attr = torch.tensor([ATTRIBUTE_INDEX["cycle.without_rider"], ATTRIBUTE_INDEX["vehicle.moving"]])
+    out = decode_detections(ideal_heads(boxes, labels, torch.tensor([0.9, 0.8]), attr), GRID, DecodeConfig())[0]
+    assert out.attributes.tolist() == attr.tolist()
+
+
+def test_default_attributes_table():
+    names = ("car", "car", "bus", "bus", "pedestrian", "pedestrian", "bicycle", "motorcycle", "trailer", "barrier")
+    speeds = (1.0, 0.1, 1.0, 0.0, 1.0, 0.1, 0.5, 0.0, 0.0, 3.0)
+    labels = torch.tensor([CLASS_INDEX[n] for n in names])
+    velocity = torch.stack([torch.tensor(speeds) * 0.6, torch.tensor(speeds) * 0.8], -1)
+    expected = ["vehicle.moving", "vehicle.parked", "vehicle.moving", "vehicle.stopped", "pedestrian.moving",
+                "pedestrian.standing", "cycle.with_rider", "cycle.without_rider", "vehicle.parked", None]
+    assert default_attributes(labels, velocity).tolist() == [ATTRIBUTE_INDEX[a] if a else -1 for a in expected]
+
+
+def test_attributes_from_logits_respect_the_class():
+    logits = torch.zeros(3, 8)
+    logits[:, ATTRIBUTE_INDEX["pedestrian.moving"]] = 9.0  # best overall, but valid for pedestrians only
+    logits[:, ATTRIBUTE_INDEX["vehicle.stopped"]] = 4.0
+    labels = torch.tensor([CLASS_INDEX["pedestrian"], CLASS_INDEX["truck"], CLASS_INDEX["traffic_cone"]])
+    assert attributes_from_logits(logits, labels).tolist() == [ATTRIBUTE_INDEX["pedestrian.moving"],
+                                                               ATTRIBUTE_INDEX["vehicle.stopped"], -1]
