@@ -1,24 +1,109 @@
-"""Model settings (defaults: the authors' main configuration, see shared notes)."""
+"""Model settings. Defaults are the authors' main configuration (shared notes, official-code.md).
+
+Deliberate differences from the authors' code are marked "ours:" below.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
+
+BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "efficientnet_b0", "vovnet39", "vovnet57", "vovnet99")
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    name: str = "resnet101"
+    pretrained: str = ""  # a local checkpoint file (torchvision/timm state dict); "" = random init, no download
+    dcn_stages: tuple[int, ...] = (3, 4)  # ResNet stages (1..4) whose 3x3 convs are deformable (DCNv2)
+    caffe_stride: bool = True  # stride on the 1x1 conv of a bottleneck (caffe) instead of the 3x3 (pytorch)
+    frozen_stages: int = 1  # -1 none, 0 stem, k stem + stages 1..k (parameters frozen)
+    norm_eval: bool = True  # keep the backbone's BatchNorm in eval mode while training
+    out_indices: tuple[int, ...] = (2, 3, 4)  # which stages feed the model: C3, C4, C5 (strides 8/16/32)
+
+    def __post_init__(self) -> None:
+        if self.name not in BACKBONES:
+            raise ValueError(f"model.backbone.name: expected one of {', '.join(BACKBONES)}, got {self.name!r}")
+        if not self.out_indices or any(i not in (1, 2, 3, 4) for i in self.out_indices):
+            raise ValueError(f"model.backbone.out_indices: expected stage numbers in 1..4, got {self.out_indices}")
+        if any(s not in (1, 2, 3, 4) for s in self.dcn_stages):
+            raise ValueError(f"model.backbone.dcn_stages: expected stage numbers in 1..4, got {self.dcn_stages}")
+
+
+@dataclass(frozen=True)
+class ImageEncoderConfig:
+    """Deformable-DETR encoder on every camera's multi-scale features (shared weights)."""
+
+    num_layers: int = 6
+    heads: int = 8
+    points: int = 3
+    ffn_dim: int = 1024
+    dropout: float = 0.1
 
 
 @dataclass(frozen=True)
 class EyesConfig:
+    """Imaginary eyes. layout "polar": rings x rays (R x S); "rect": rings rows (+y) x rays columns (+x)."""
+
+    layout: Literal["polar", "rect"] = "polar"
     rings: int = 80
     rays: int = 256
-    height: float = 0.8
+    height: float = 0.8  # metres above the ground (the authors' z = -1.0 m in the lidar frame)
+
+    def __post_init__(self) -> None:
+        if self.rings < 2 or self.rays < 2:
+            raise ValueError(f"model.eyes: expected rings and rays >= 2, got {self.rings} x {self.rays}")
 
 
 @dataclass(frozen=True)
 class DecoderConfig:
+    """Back tracing decoder: per layer self deformable attention, polar attention, MVAA, FFN (pre-norm)."""
+
     num_layers: int = 6
+    self_heads: int = 4
+    self_points: int = 4
+    polar_attention: bool = True
+    polar_heads: int = 8
+    polar_qk_dim: int = 16
+    polar_v_dim: int = 32
+    mvaa_heads: int = 8
+    mvaa_points: int = 3
+    adaptive_offsets: bool = True  # False: the ablation with fixed offsets b (no W y)
+    ffn_dim: int = 1024
+    dropout: float = 0.0  # ours: the official decoder uses 0.1 in attention; 0 keeps forward deterministic
+    max_views: int = 6  # offsets and weights are per camera slot, as in the official code (6 x 3 = 18 levels)
+    sparse: bool = True  # MVAA computed for visible (eye, view) pairs only; False = the dense reference
+
+
+@dataclass(frozen=True)
+class BevEncoderConfig:
+    num_blocks: int = 8  # residual bottlenecks (1x1 -> 3x3 -> 1x1) at embed_dim channels
+
+
+@dataclass(frozen=True)
+class HeadsConfig:
+    det_channels: int = 64
+    heatmap_bias: float = -2.19  # ours: CenterNet's prior; the authors' config uses -8
+    seg_channels: int = 64
 
 
 @dataclass(frozen=True)
 class ModelConfig:
     embed_dim: int = 256
-    eyes: EyesConfig = EyesConfig()
-    decoder: DecoderConfig = DecoderConfig()
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    image_encoder: ImageEncoderConfig = field(default_factory=ImageEncoderConfig)
+    eyes: EyesConfig = field(default_factory=EyesConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    bev_encoder: BevEncoderConfig = field(default_factory=BevEncoderConfig)
+    heads: HeadsConfig = field(default_factory=HeadsConfig)
+    det_head: bool = True  # the training engineer's switches: --set model.seg_head=true etc.
+    attr_head: bool = False
+    seg_head: bool = False
+
+    def __post_init__(self) -> None:
+        if self.embed_dim % 32 or self.embed_dim % self.decoder.mvaa_heads:
+            raise ValueError(f"model.embed_dim: expected a multiple of 32 and of the head count, got {self.embed_dim}")
+        if self.eyes.layout == "rect" and self.decoder.polar_attention:
+            raise ValueError("model.decoder.polar_attention: needs model.eyes.layout 'polar' (set it false for 'rect')")
+        if not (self.det_head or self.seg_head):
+            raise ValueError("model.heads: expected det_head or seg_head (or both) to be true")

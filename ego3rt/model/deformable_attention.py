@@ -1,0 +1,64 @@
+"""Multi-scale deformable attention (Deformable DETR), batched, pure PyTorch.
+
+Used by the image encoder (each camera's 3 scales) and by the decoder's self-attention over
+the grid of eyes (one level; the ray axis wraps around the seam for the polar grid).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from ego3rt.model.sampling import deformable_aggregate, offset_bias_pattern
+
+
+class DeformableAttention(nn.Module):
+    """Each query reads ``points`` bilinear samples per head and level around its reference point.
+
+    Offsets are in pixels of each level; weights are one softmax per head over levels x points.
+    """
+
+    def __init__(self, dim: int, heads: int, levels: int, points: int) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"dim: expected a multiple of heads={heads}, got {dim}")
+        self.dim, self.heads, self.levels, self.points = dim, heads, levels, points
+        self.sampling_offsets = nn.Linear(dim, heads * levels * points * 2)
+        self.attention_weights = nn.Linear(dim, heads * levels * points)
+        self.value_proj = nn.Linear(dim, dim)
+        self.output_proj = nn.Linear(dim, dim)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        nn.init.zeros_(self.sampling_offsets.weight)
+        bias = offset_bias_pattern(self.heads, self.points)[:, None].expand(-1, self.levels, -1, -1)  # h l k 2
+        with torch.no_grad():
+            self.sampling_offsets.bias.copy_(bias.reshape(-1))
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        nn.init.xavier_uniform_(self.value_proj.weight)
+        nn.init.zeros_(self.value_proj.bias)
+        nn.init.xavier_uniform_(self.output_proj.weight)
+        nn.init.zeros_(self.output_proj.bias)
+
+    def forward(self, query: Tensor, reference: Tensor, values: list[Tensor], wrap_x: bool = False) -> Tensor:
+        """query (B, Q, C); reference (B, Q, 2) unit (x, y), the same on every level;
+        values: L maps (B, C, H_l, W_l). returns (B, Q, C)."""
+        b, q, c = query.shape
+        if len(values) != self.levels or reference.shape != (b, q, 2):
+            raise ValueError(f"values/reference: expected {self.levels} maps and reference ({b}, {q}, 2), "
+                             f"got {len(values)} maps and {tuple(reference.shape)}")
+        h, l, k = self.heads, self.levels, self.points
+        sizes = torch.tensor([[v.shape[-1], v.shape[-2]] for v in values], dtype=query.dtype, device=query.device)  # l 2 (w h)
+        offsets = self.sampling_offsets(query).view(b, q, h, l, k, 2)
+        locations = reference[:, :, None, None, None, :] + offsets / sizes[None, None, None, :, None, :]  # b q h l k 2
+        weights = self.attention_weights(query).view(b, q, h, l * k).softmax(-1).view(b, q, h, l, k)
+        heads_values = [
+            self.value_proj(v.flatten(2).transpose(1, 2)).transpose(1, 2).reshape(b * h, c // h, *v.shape[-2:])
+            for v in values
+        ]  # (b h) c' h_l w_l
+        locations = locations.permute(0, 2, 1, 3, 4, 5).reshape(b * h, q, l, k, 2)
+        weights = weights.permute(0, 2, 1, 3, 4).reshape(b * h, q, l, k)
+        out = deformable_aggregate(heads_values, locations, weights, wrap_x)  # (b h) c' q
+        out = out.view(b, c, q).transpose(1, 2)
+        return self.output_proj(out)

@@ -1,0 +1,89 @@
+"""The Ego3RT model: images + cameras -> eyes traced back into the views -> BEV -> task heads."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from ego3rt.geometry.camera_rig import CameraRig
+from ego3rt.geometry.grid import BevGrid, warp_bev
+from ego3rt.model.bev_encoder import BevEncoder
+from ego3rt.model.config import ModelConfig
+from ego3rt.model.decoder import BackTracingDecoder
+from ego3rt.model.eyes import ImaginaryEyes
+from ego3rt.model.heads import DetectionHead, SegmentationHead
+from ego3rt.model.image_features import ImageFeatures
+from ego3rt.model.tracing import trace_back
+
+
+@dataclass
+class Ego3RTOutput:
+    """polar (B, C, R, S) eye features; bev (B, C, H, W) on the det grid (after the augmentation warp);
+    det: one dict per task group (see :class:`DetectionHead`) or []; seg (B, 5, Hs, Ws) logits or None."""
+
+    polar: Tensor
+    bev: Tensor
+    det: list[dict[str, Tensor]]
+    seg: Tensor | None
+
+
+class Ego3RT(nn.Module):
+    def __init__(self, cfg: ModelConfig, det_grid: BevGrid, seg_grid: BevGrid, rho_max: float) -> None:
+        super().__init__()
+        dim = cfg.embed_dim
+        self.cfg, self.det_grid, self.seg_grid = cfg, det_grid, seg_grid
+        self.image_features = ImageFeatures(dim, cfg.backbone, cfg.image_encoder)
+        self.eyes = ImaginaryEyes(cfg.eyes, det_grid, rho_max, dim)
+        self.decoder = BackTracingDecoder(dim, self.eyes.shape, self.eyes.wraps, len(self.image_features.strides), cfg.decoder)
+        self.bev_encoder = BevEncoder(dim, cfg.bev_encoder.num_blocks)
+        self.det_head = DetectionHead(dim, cfg.heads.det_channels, cfg.heads.heatmap_bias, cfg.attr_head) if cfg.det_head else None
+        self.seg_head = SegmentationHead(dim, seg_grid.shape, cfg.heads.seg_channels) if cfg.seg_head else None
+
+    def forward(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None = None) -> Ego3RTOutput:
+        """images (B, N, 3, H, W) normalised as the backbone expects; cameras for the same (B, N) and (H, W);
+        bev_from_aug (B, 3, 3) augmented-BEV -> BEV metric transform, or None."""
+        self._check(images, cameras, bev_from_aug)
+        features = self.image_features(images, cameras.valid)                   # L x (b n c h_l w_l)
+        reference, _, attend = trace_back(self.eyes.positions, cameras)         # b n q 2, b n q
+        content, pos = self.eyes.content_and_position()                         # q c, q c
+        eyes = self.decoder(content, pos, reference, attend, features)          # b q c
+        polar = eyes.transpose(1, 2).unflatten(2, self.eyes.shape)              # b c r s
+        bev = self.eyes.to_bev(polar)                                           # b c h w
+        if bev_from_aug is not None:
+            bev = warp_bev(bev, bev_from_aug, self.det_grid)
+        encoded = self.bev_encoder(bev)
+        det = self.det_head(encoded) if self.det_head is not None else []
+        seg = self.seg_head(encoded) if self.seg_head is not None else None
+        return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=seg)
+
+    def _check(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None) -> None:
+        b, n = cameras.batch_size, cameras.num_cameras
+        h, w = cameras.image_size
+        if images.dim() != 5 or images.shape != (b, n, 3, h, w):
+            raise ValueError(f"images: expected (B, N, 3, H, W) = ({b}, {n}, 3, {h}, {w}) to match cameras, got {tuple(images.shape)}")
+        if n > self.cfg.decoder.max_views:
+            raise ValueError(f"cameras: expected at most model.decoder.max_views = {self.cfg.decoder.max_views} cameras, got {n}")
+        cameras.validate()
+        if bev_from_aug is not None and bev_from_aug.shape != (b, 3, 3):
+            raise ValueError(f"bev_from_aug: expected ({b}, 3, 3), got {tuple(bev_from_aug.shape)}")
+
+    # ---- parameter groups for the training engineer ---------------------------------------------
+    def backbone_parameters(self) -> list[nn.Parameter]:
+        """Trainable parameters of the image backbone (lr x 0.1)."""
+        return [p for p in self.image_features.backbone.parameters() if p.requires_grad]
+
+    def other_parameters(self) -> list[nn.Parameter]:
+        """Trainable parameters outside the backbone."""
+        backbone = {id(p) for p in self.image_features.backbone.parameters()}
+        return [p for p in self.parameters() if p.requires_grad and id(p) not in backbone]
+
+    def representation_modules(self) -> list[nn.Module]:
+        """Image features, eyes + decoder and BEV encoder: frozen in the segmentation-only second stage."""
+        return [self.image_features, self.eyes, self.decoder, self.bev_encoder]
+
+
+def build_model(cfg) -> Ego3RT:
+    """The model of a run :class:`~ego3rt.config.schema.Config` (reads cfg.model and cfg.grid)."""
+    return Ego3RT(cfg.model, cfg.grid.det, cfg.grid.seg, cfg.grid.rho_max)

@@ -1,0 +1,178 @@
+"""Multi-view multi-scale adaptive attention (MVAA, paper Eq. 2-5).
+
+For eye q with feature y_q and visible views I_q (see :mod:`ego3rt.model.tracing`)::
+
+    MVAA(y_q) = W_o concat_h sum_{l, t in I_q, k} A_hltk W'_h phi(x_l^(t), M^(t) r_q + dr_hltk)
+    dr = W^(r) y_q + b^(r)   (|b_k| = k at init),   A = softmax over (t in I_q, l, k) per head h
+
+Every (camera slot t, scale l) pair has its own offsets and weights, as in the official code
+(6 x 3 = 18 "levels"). Offsets are in feature-map pixels of their level.
+
+Two implementations with identical results:
+
+* :meth:`MVAA.forward` with ``dense=False`` (the default): offsets, weights and samples only for the
+  visible (eye, view) pairs. Pairs are grouped per (sample, camera), zero-padded to the longest
+  group and sampled with one ``grid_sample`` per scale; the softmax runs over each eye's pairs by
+  scatter; results are added back to their eyes.
+* ``dense=True``: the reference, every eye in every view with a masked softmax.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from ego3rt.model.sampling import deformable_aggregate, offset_bias_pattern
+
+
+class MVAA(nn.Module):
+    def __init__(self, dim: int, heads: int, views: int, scales: int, points: int, adaptive_offsets: bool = True) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"dim: expected a multiple of heads={heads}, got {dim}")
+        self.dim, self.heads, self.views, self.scales, self.points = dim, heads, views, scales, points
+        per_view = heads * scales * points
+        bias = offset_bias_pattern(heads, points)[None, :, None].expand(views, -1, scales, -1, -1)  # t h l k 2
+        if adaptive_offsets:
+            self.sampling_offsets = nn.Linear(dim, views * per_view * 2)
+            nn.init.zeros_(self.sampling_offsets.weight)
+            with torch.no_grad():
+                self.sampling_offsets.bias.copy_(bias.reshape(-1))
+        else:  # ablation "fixed offsets": dr = b, not conditioned on the eye
+            self.sampling_offsets = None
+            self.register_buffer("fixed_offsets", bias.reshape(views, per_view * 2).clone(), persistent=False)
+        self.attention_weights = nn.Linear(dim, views * per_view)
+        nn.init.zeros_(self.attention_weights.weight)
+        nn.init.zeros_(self.attention_weights.bias)
+        self.value_proj = nn.Linear(dim, dim)
+        self.output_proj = nn.Linear(dim, dim)
+        for layer in (self.value_proj, self.output_proj):
+            nn.init.xavier_uniform_(layer.weight)
+            nn.init.zeros_(layer.bias)
+
+    # ---- per-view linear maps -------------------------------------------------------------
+    def _offsets(self, query: Tensor, view: int | None = None) -> Tensor:
+        """query (..., C) -> offsets (..., T', H*L*K*2) for all views (view None) or one view."""
+        per = self.heads * self.scales * self.points * 2
+        if self.sampling_offsets is None:
+            fixed = self.fixed_offsets if view is None else self.fixed_offsets[view]
+            return fixed.to(query.dtype).expand(*query.shape[:-1], *fixed.shape)
+        if view is None:
+            return self.sampling_offsets(query).unflatten(-1, (self.views, per))
+        sl = slice(view * per, (view + 1) * per)
+        return nn.functional.linear(query, self.sampling_offsets.weight[sl], self.sampling_offsets.bias[sl])
+
+    def _logits(self, query: Tensor, view: int | None = None) -> Tensor:
+        per = self.heads * self.scales * self.points
+        if view is None:
+            return self.attention_weights(query).unflatten(-1, (self.views, per))
+        sl = slice(view * per, (view + 1) * per)
+        return nn.functional.linear(query, self.attention_weights.weight[sl], self.attention_weights.bias[sl])
+
+    def _values(self, features: list[Tensor]) -> list[Tensor]:
+        """L maps (B, N, C, H_l, W_l) -> L maps (B*N*heads, C/heads, H_l, W_l)."""
+        out = []
+        for f in features:
+            b, n, c, hl, wl = f.shape
+            v = self.value_proj(f.flatten(3).transpose(2, 3))  # b n (h w) c
+            out.append(v.transpose(2, 3).reshape(b * n * self.heads, c // self.heads, hl, wl))
+        return out
+
+    def _sizes(self, features: list[Tensor], like: Tensor) -> Tensor:
+        return torch.tensor([[f.shape[-1], f.shape[-2]] for f in features], dtype=like.dtype, device=like.device)  # l 2
+
+    def _check(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> None:
+        b, q, _ = query.shape
+        n = attend.shape[1]
+        if attend.shape != (b, n, q) or reference.shape != (b, n, q, 2):
+            raise ValueError(f"reference/attend: expected ({b}, N, {q}, 2) and ({b}, N, {q}), "
+                             f"got {tuple(reference.shape)} and {tuple(attend.shape)}")
+        if n > self.views:
+            raise ValueError(f"attend: at most {self.views} cameras (model.decoder.max_views), got {n}")
+        if len(features) != self.scales or any(f.shape[:3] != (b, n, self.dim) for f in features):
+            raise ValueError(f"features: expected {self.scales} maps (B={b}, N={n}, C={self.dim}, H_l, W_l)")
+
+    # ---- forward --------------------------------------------------------------------------
+    def forward(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], dense: bool = False) -> Tensor:
+        """query (B, Q, C) eye features (+ position); reference (B, N, Q, 2) unit image coordinates of
+        each eye's projection; attend (B, N, Q) bool, the views each eye attends to (at least one per
+        eye); features: L maps (B, N, C, H_l, W_l). returns (B, Q, C)."""
+        self._check(query, reference, attend, features)
+        if dense:
+            out = self._dense(query, reference, attend, features)
+        else:
+            out = self._sparse(query, reference, attend, features)
+        return self.output_proj(out)
+
+    def dense_weights(self, query: Tensor, attend: Tensor) -> Tensor:
+        """(B, Q, N, heads, L, K): one softmax per (eye, head) over the attended views x scales x points."""
+        b, q, _ = query.shape
+        n = attend.shape[1]
+        h, l, k = self.heads, self.scales, self.points
+        logits = self._logits(query)[:, :, :n].view(b, q, n, h, l * k)
+        mask = attend.permute(0, 2, 1)[..., None, None]  # b q n 1 1
+        logits = logits.masked_fill(~mask, float("-inf"))
+        weights = logits.permute(0, 1, 3, 2, 4).reshape(b, q, h, n * l * k).softmax(-1)
+        return weights.view(b, q, h, n, l, k).permute(0, 1, 3, 2, 4, 5)
+
+    def _dense(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
+        b, q, c = query.shape
+        n = attend.shape[1]
+        h, l, k = self.heads, self.scales, self.points
+        offsets = self._offsets(query)[:, :, :n].reshape(b, q, n, h, l, k, 2)
+        ref = reference.permute(0, 2, 1, 3)[:, :, :, None, None, None, :]  # b q n 1 1 1 2
+        locations = ref + offsets / self._sizes(features, query)[:, None, :]  # b q n h l k 2
+        weights = self.dense_weights(query, attend)  # b q n h l k
+        locations = locations.permute(0, 2, 3, 1, 4, 5, 6).reshape(b * n * h, q, l, k, 2)
+        weights = weights.permute(0, 2, 3, 1, 4, 5).reshape(b * n * h, q, l, k)
+        out = deformable_aggregate(self._values(features), locations, weights)  # (b n h) c' q
+        return out.view(b, n, c, q).sum(1).transpose(1, 2)
+
+    def pairs(self, attend: Tensor) -> Tensor:
+        """(P, 3) long (b, n, q) of every attended pair, sorted by (b, n, q)."""
+        return attend.nonzero()
+
+    def sparse_weights(self, query: Tensor, pairs: Tensor, num_views: int) -> Tensor:
+        """(P, heads, L, K) weights of the pairs (b, n, q): one softmax per (eye, head) over its pairs."""
+        b, q, _ = query.shape
+        h, l, k = self.heads, self.scales, self.points
+        logits = query.new_empty(pairs.shape[0], h * l * k)
+        for view in range(num_views):
+            sel = pairs[:, 1] == view
+            logits[sel] = self._logits(query[pairs[sel, 0], pairs[sel, 2]], view)
+        logits = logits.view(-1, h, l * k)
+        eye = pairs[:, 0] * q + pairs[:, 2]  # p
+        peak = logits.new_full((b * q, h), float("-inf"))
+        peak = peak.scatter_reduce(0, eye[:, None].expand(-1, h), logits.detach().amax(-1), "amax")
+        exp = (logits - peak[eye][..., None]).exp()  # p h (l k)
+        total = exp.new_zeros(b * q, h).index_add(0, eye, exp.sum(-1))
+        return (exp / total[eye][..., None]).view(-1, h, l, k)
+
+    def _sparse(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
+        b, q, c = query.shape
+        n = attend.shape[1]
+        h, l, k = self.heads, self.scales, self.points
+        pairs = self.pairs(attend)  # p 3 (b n q), grouped by camera (b, n)
+        offsets = query.new_empty(pairs.shape[0], h * l * k * 2)
+        for view in range(n):
+            sel = pairs[:, 1] == view
+            offsets[sel] = self._offsets(query[pairs[sel, 0], pairs[sel, 2]], view)
+        ref = reference[pairs[:, 0], pairs[:, 1], pairs[:, 2]]  # p 2
+        locations = ref[:, None, None, None] + offsets.view(-1, h, l, k, 2) / self._sizes(features, query)[:, None]  # p h l k 2
+        weights = self.sparse_weights(query, pairs, n)  # p h l k
+        # Rebatch: the pairs of camera (b, n) go to row b*n, padded to the longest camera's list.
+        camera = pairs[:, 0] * n + pairs[:, 1]  # p
+        counts = torch.bincount(camera, minlength=b * n)
+        starts = torch.cumsum(counts, 0) - counts
+        slot = torch.arange(pairs.shape[0], device=query.device) - starts[camera]
+        longest = int(counts.max()) if pairs.shape[0] else 0
+        padded_loc = locations.new_full((b * n, longest, h, l, k, 2), -1.0)  # reads zeros outside the map
+        padded_w = weights.new_zeros((b * n, longest, h, l, k))
+        padded_loc[camera, slot] = locations
+        padded_w[camera, slot] = weights
+        padded_loc = padded_loc.permute(0, 2, 1, 3, 4, 5).reshape(b * n * h, longest, l, k, 2)
+        padded_w = padded_w.permute(0, 2, 1, 3, 4).reshape(b * n * h, longest, l, k)
+        sampled = deformable_aggregate(self._values(features), padded_loc, padded_w)  # (b n h) c' longest
+        sampled = sampled.view(b * n, c, longest)[camera, :, slot]  # p c
+        out = query.new_zeros(b * q, c).index_add(0, pairs[:, 0] * q + pairs[:, 2], sampled)
+        return out.view(b, q, c)

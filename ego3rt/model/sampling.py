@@ -1,0 +1,58 @@
+"""Bilinear sampling of feature maps at continuous locations, the core of every deformable attention.
+
+Locations are *unit* coordinates of a map: (x, y) in [0, 1] with x along the columns (W) and y
+along the rows (H); pixel (i, j) covers [i, i+1) / W x [j, j+1) / H, so its centre is at
+((i + 0.5) / W, (j + 0.5) / H). This is ``grid_sample(align_corners=False, padding_mode="zeros")``
+with grid = 2 * location - 1: reads outside the map see zeros.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+
+def sample_bilinear(value: Tensor, locations: Tensor, wrap_x: bool = False) -> Tensor:
+    """value (M, C, H, W), locations (M, P, K, 2) unit (x, y) -> (M, C, P, K).
+
+    wrap_x: the column axis is periodic (the rays of the polar grid): column W-1 interpolates
+    with column 0 and any x is taken modulo 1. Rows still read zeros outside.
+    """
+    if not wrap_x:
+        return F.grid_sample(value, 2 * locations - 1, mode="bilinear", padding_mode="zeros", align_corners=False)
+    w = value.shape[-1]
+    column = torch.remainder(locations[..., 0] * w - 0.5, w)  # continuous column index in [0, W)
+    wrapped = torch.cat([value, value[..., :1]], dim=-1)  # m c h (w+1): column W is column 0 again
+    x = (column + 0.5) / (w + 1)
+    grid = torch.stack([x, locations[..., 1]], dim=-1)
+    return F.grid_sample(wrapped, 2 * grid - 1, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+def deformable_aggregate(values: list[Tensor], locations: Tensor, weights: Tensor, wrap_x: bool = False) -> Tensor:
+    """Weighted sum of bilinear samples over levels and points.
+
+    values: L maps (M, C, H_l, W_l); locations (M, P, L, K, 2) unit coordinates of each level;
+    weights (M, P, L, K). returns (M, C, P) = sum_l sum_k weights * sample(values[l], locations).
+    """
+    if locations.shape[2] != len(values) or weights.shape != locations.shape[:-1]:
+        raise ValueError(f"locations: expected (M, P, {len(values)}, K, 2) and weights (M, P, L, K), "
+                         f"got {tuple(locations.shape)} and {tuple(weights.shape)}")
+    out = None
+    for level, value in enumerate(values):
+        samples = sample_bilinear(value, locations[:, :, level], wrap_x)  # m c p k
+        term = (samples * weights[:, None, :, level]).sum(-1)  # m c p
+        out = term if out is None else out + term
+    return out
+
+
+def offset_bias_pattern(heads: int, points: int) -> Tensor:
+    """(heads, points, 2) initial sampling offsets (pixels): head h looks along angle 2 pi h / heads,
+    scaled to L-inf norm 1 and multiplied by k for point k = 1..points, so |b_k|_inf = k."""
+    theta = torch.arange(heads, dtype=torch.float64) * (2 * math.pi / heads)
+    direction = torch.stack([theta.cos(), theta.sin()], -1)  # h 2
+    direction = direction / direction.abs().amax(-1, keepdim=True)
+    k = torch.arange(1, points + 1, dtype=torch.float64)
+    return (direction[:, None, :] * k[None, :, None]).float()
