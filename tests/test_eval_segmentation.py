@@ -87,3 +87,16 @@ def test_table_and_metrics_json(tmp_path) -> None:
     assert "0.500" in table and "1.000" in table
     path = write_metrics(metrics, tmp_path)
     assert json.loads(path.read_text())["detection"]["mAVE"] is None
+
+
+def test_meter_keys_count_each_sample_once_across_merged_meters() -> None:
+    g = torch.Generator().manual_seed(3)
+    probs, target = torch.rand(3, 5, 4, 4, generator=g), torch.rand(3, 5, 4, 4, generator=g) > 0.5
+    reference = SegmentationMeter()
+    reference.update(probs, target)
+    rank0, rank1 = SegmentationMeter(), SegmentationMeter()
+    rank0.update(probs[:2], target[:2], keys=["a", "b"])
+    rank1.update(probs[2:], target[2:], keys=["c"])
+    rank1.update(probs[:1], target[:1], keys=["a"])  # a padding repeat from a DistributedSampler
+    rank0.merge(rank1.state())
+    assert rank0.compute() == reference.compute()

@@ -32,7 +32,8 @@ def evaluate_detection(
 
     returns {"mAP", "NDS", "mATE", "mASE", "mAOE", "mAVE", "mAAE", "per_class": {class: {"AP",
     "ATE", ...}}, "num_samples", "num_gt", "num_pred", and (if ``breakdown``) "regions":
-    {"non_overlap": {...same keys...}, "overlap": {...}}}; NaN (no such error for a class) is None.
+    {"non_overlap": {...same keys..., "classes_with_gt"}, "overlap": {...}}} (the devkit scores a class
+    without ground truth in a region AP 0 / error 1, as it does for the whole split); NaN (no such error for a class) is None.
     Also writes the devkit's own summary to ``out_dir/metrics_summary.json``.
     UserError for an unknown split, a malformed results file or a split without annotations.
     A results file with no boxes at all scores mAP 0 / NDS 0 (the devkit itself would crash on it).
@@ -46,7 +47,7 @@ def evaluate_detection(
     _require_annotations(nusc, split, tokens)
     out_dir = Path(out_dir)
     cfg = config_factory("detection_cvpr_2019")
-    with contextlib.redirect_stdout(io.StringIO()):
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):  # devkit prints, tqdm bars
         if num_pred:
             evaluator = DetectionEval(nusc, cfg, str(results_path), split, str(out_dir), verbose=False)
         else:  # same loading and filtering of the ground truth, with no predictions
@@ -68,6 +69,7 @@ def evaluate_detection(
                     **summarize(_evaluate(part)),
                     "num_gt": len(gt_parts[region].all),
                     "num_pred": len(pred_parts[region].all),
+                    "classes_with_gt": sorted({b.detection_name for b in gt_parts[region].all}),
                 }
     return finite_json(result)
 

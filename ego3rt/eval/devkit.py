@@ -34,6 +34,18 @@ def open_nuscenes(dataroot: str | Path, version: str):
         return NuScenes(version=version, dataroot=str(dataroot), verbose=False)
 
 
+def guess_version(dataroot: str | Path) -> str:
+    """The only table folder under ``dataroot`` (one holding sample.json); UserError if none or several."""
+    root = Path(dataroot)
+    if not root.is_dir():
+        raise UserError(f"--data {dataroot}: not a directory")
+    found = sorted(p.name for p in root.iterdir() if (p / "sample.json").is_file())
+    if len(found) != 1:
+        what = "no table folder" if not found else f"several table folders ({', '.join(found)})"
+        raise UserError(f"--data {dataroot}: {what}; pass --version")
+    return found[0]
+
+
 def available_splits(nusc) -> list[str]:
     """Split names usable with this data root: built-in ones matching the version, plus splits.json."""
     names = [name for name, suffix in _SPLIT_SUFFIX.items() if nusc.version.endswith(suffix)]

@@ -38,20 +38,25 @@ class SegmentationMeter:
         shape = (len(self.thresholds), len(self.class_names))  # t c
         self.intersection = torch.zeros(shape, dtype=torch.float64)
         self.union = torch.zeros(shape, dtype=torch.float64)
-        self.num_samples = 0
+        self.num_samples = 0  # samples added without keys
+        self._per_sample: dict[str, tuple[Tensor, Tensor]] = {}  # key -> (t c, t c)
 
     @torch.no_grad()
-    def update(self, probs: Tensor, target: Tensor, valid: Tensor | None = None) -> None:
+    def update(self, probs: Tensor, target: Tensor, valid: Tensor | None = None, keys: Sequence[str] | None = None) -> None:
         """Add one batch.
 
         probs: (B, C, H, W) probabilities in [0, 1]; target: (B, C, H, W) bool or {0, 1};
-        valid: optional (B, 1 or C, H, W) bool, pixels to count (default all).
+        valid: optional (B, 1 or C, H, W) bool, pixels to count (default all);
+        keys: optional B sample tokens: a sample seen again (a DistributedSampler pads its last
+        batch with repeats) is counted once, in this meter and in :meth:`merge`.
         """
         c = len(self.class_names)
         if probs.dim() != 4 or probs.shape[1] != c:
             raise ValueError(f"probs: expected shape (B, {c}, H, W), got {tuple(probs.shape)}")
         if target.shape != probs.shape:
             raise ValueError(f"target: expected shape {tuple(probs.shape)}, got {tuple(target.shape)}")
+        if keys is not None and len(keys) != probs.shape[0]:
+            raise ValueError(f"keys: expected {probs.shape[0]} sample tokens, got {len(keys)}")
         truth = target.bool()
         if valid is not None:
             if valid.dim() != 4 or valid.shape[0] != probs.shape[0] or valid.shape[2:] != probs.shape[2:]:
@@ -59,33 +64,46 @@ class SegmentationMeter:
             valid = valid.bool().expand_as(truth)
             truth = truth & valid
         probs = probs.float()
-        for t, threshold in enumerate(self.thresholds.tolist()):
+        inter, union = [], []
+        for threshold in self.thresholds.tolist():
             pred = probs > threshold  # b c h w
             if valid is not None:
                 pred = pred & valid
-            self.intersection[t] += (pred & truth).sum(dim=(0, 2, 3)).double().cpu()
-            self.union[t] += (pred | truth).sum(dim=(0, 2, 3)).double().cpu()
-        self.num_samples += probs.shape[0]
+            inter.append((pred & truth).sum(dim=(2, 3)).double().cpu())  # b c
+            union.append((pred | truth).sum(dim=(2, 3)).double().cpu())
+        inter_btc, union_btc = torch.stack(inter, 1), torch.stack(union, 1)  # b t c
+        if keys is None:
+            self.intersection += inter_btc.sum(0)
+            self.union += union_btc.sum(0)
+            self.num_samples += probs.shape[0]
+        else:
+            for key, i, u in zip(keys, inter_btc, union_btc):
+                self._per_sample.setdefault(key, (i, u))
 
-    def all_reduce(self) -> None:
-        """Sum the counts over the processes of torch.distributed (no-op when not initialised)."""
-        import torch.distributed as dist
+    def state(self) -> dict[str, Any]:
+        """Picklable counts, to gather from other processes and :meth:`merge`."""
+        return {"intersection": self.intersection, "union": self.union, "num_samples": self.num_samples,
+                "per_sample": dict(self._per_sample)}
 
-        if not (dist.is_available() and dist.is_initialized()):
-            return
-        device = torch.device("cuda", torch.cuda.current_device()) if dist.get_backend() == "nccl" else torch.device("cpu")
-        counts = torch.cat([self.intersection.flatten(), self.union.flatten(), torch.tensor([float(self.num_samples)], dtype=torch.float64)])
-        counts = counts.to(device)
-        dist.all_reduce(counts)
-        counts = counts.cpu()
-        n = self.intersection.numel()
-        self.intersection = counts[:n].reshape(self.intersection.shape)
-        self.union = counts[n:2 * n].reshape(self.union.shape)
-        self.num_samples = int(counts[-1])
+    def merge(self, state: dict[str, Any]) -> None:
+        """Add the counts of another meter's :meth:`state` (keyed samples already seen are skipped)."""
+        self.intersection = self.intersection + state["intersection"]
+        self.union = self.union + state["union"]
+        self.num_samples += state["num_samples"]
+        for key, counts in state["per_sample"].items():
+            self._per_sample.setdefault(key, counts)
+
+    def _totals(self) -> tuple[Tensor, Tensor, int]:
+        inter, union = self.intersection.clone(), self.union.clone()
+        for i, u in self._per_sample.values():
+            inter += i
+            union += u
+        return inter, union, self.num_samples + len(self._per_sample)
 
     def iou(self) -> Tensor:
         """(T, C) IoU per threshold and class; NaN where a class is neither present nor predicted."""
-        return torch.where(self.union > 0, self.intersection / self.union.clamp(min=1), torch.full_like(self.union, float("nan")))
+        inter, union, _ = self._totals()
+        return torch.where(union > 0, inter / union.clamp(min=1), torch.full_like(union, float("nan")))
 
     def compute(self) -> dict[str, Any]:
         """{"threshold": 0.5, "iou": {class: IoU}, "mIoU", "num_samples", "sweep": {"thresholds": [...],
@@ -105,7 +123,7 @@ class SegmentationMeter:
             "threshold": self.threshold,
             "iou": {name: _num(main[c]) for c, name in enumerate(self.class_names)},
             "mIoU": _num(present.mean()) if present.numel() else None,
-            "num_samples": self.num_samples,
+            "num_samples": self._totals()[2],
             "sweep": {
                 "note": "threshold sweep on the evaluated split itself (optimistic); the result is the IoU at 'threshold'",
                 "thresholds": self.thresholds.tolist(),

@@ -1,0 +1,68 @@
+"""A trained model from a checkpoint, and its decoder, for ``ego3rt eval`` / ``ego3rt predict``."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from ego3rt.errors import UserError
+from ego3rt.eval.inference import Decoder
+
+
+def load_trained_model(checkpoint: str | Path, dataroot: str | None, device: torch.device) -> tuple[nn.Module, Any, dict[str, Any]]:
+    """(model in eval mode on ``device``, run config with ``data.dataroot`` replaced, checkpoint state).
+
+    UserError when the checkpoint is not ours or its weights do not fit the model its config builds.
+    """
+    from ego3rt.model import build_model
+    from ego3rt.train.checkpoint import load_checkpoint
+
+    cfg, state = load_checkpoint(checkpoint, with_train_state=False)
+    if dataroot:
+        cfg = replace(cfg, data=replace(cfg.data, dataroot=str(dataroot)))
+    model = build_model(cfg)
+    missing, unexpected = model.load_state_dict(state["model"], strict=False)
+    if missing or unexpected:
+        first = (missing or unexpected)[0]
+        raise UserError(
+            f"{state['path']}: weights do not match the model of its config "
+            f"({len(missing)} missing, {len(unexpected)} unexpected, e.g. {first})"
+        )
+    return model.to(device).eval(), cfg, state
+
+
+def load_run(checkpoint: str | Path, args: Any) -> tuple[nn.Module, Any, dict[str, Any]]:
+    """:func:`load_trained_model` with the command line's --data / --version / --batch-size / --workers applied."""
+    from ego3rt.eval.devkit import guess_version
+    from ego3rt.train.distributed import pick_device
+
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    model, cfg, state = load_trained_model(checkpoint, args.data, pick_device(args.device, local_rank))
+    version = args.version or (cfg.data.version if (Path(args.data) / cfg.data.version).is_dir() else guess_version(args.data))
+    evaluation = cfg.eval if args.batch_size is None else replace(cfg.eval, batch_size=args.batch_size)
+    training = cfg.train if args.workers is None else replace(cfg.train, workers=args.workers)
+    cfg = replace(cfg, data=replace(cfg.data, version=version), eval=evaluation, train=training)
+    return model, cfg, state
+
+
+def decoder_for(cfg: Any) -> Decoder:
+    """out.det -> per-sample :class:`ego3rt.train.decode.Detections` (BEV frame), on cfg.grid.det.
+
+    The decode settings are the run config's ``train.decode`` (or ``eval.decode``) section when
+    it has one, else the official defaults of :class:`ego3rt.train.loss_config.DecodeConfig`.
+    """
+    from ego3rt.train.decode import decode_detections
+    from ego3rt.train.loss_config import DecodeConfig
+
+    settings = getattr(cfg.eval, "decode", None) or getattr(cfg.train, "decode", None) or DecodeConfig()
+    grid = cfg.grid.det
+
+    def decode(det: Any) -> list[Any]:
+        return decode_detections(det, grid, settings)
+
+    return decode
