@@ -22,7 +22,6 @@ COMMANDS = {
     "config": "ego3rt.commands.config",
     "eval": "ego3rt.commands.eval",
     "predict": "ego3rt.commands.predict",
-    "visualize": "ego3rt.commands.visualize",
 }
 
 
