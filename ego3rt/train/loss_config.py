@@ -73,6 +73,8 @@ class AugmentConfig:
     scale_range: tuple[float, float] = (0.95, 1.05)  # uniform; applied to features AND boxes alike
     flip_x_prob: float = 0.5  # x -> -x (front/back mirror)
     flip_y_prob: float = 0.5  # y -> -y (left/right mirror)
+    # ours: z and h keep their values (the warp scales the BEV plane only); True scales them too
+    scale_height: bool = False
 
     def __post_init__(self) -> None:
         probs = (self.rotate_prob, self.scale_prob, self.flip_x_prob, self.flip_y_prob)
