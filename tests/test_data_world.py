@@ -115,16 +115,17 @@ def write_map(root: Path) -> None:
 
 
 def write_image(path: Path, intrinsic: torch.Tensor) -> None:
-    """Grey image with a white disc centred on the projection of MARKER_CAM (continuous pixel coordinates)."""
+    """Grey image with an anti-aliased white disc centred on the projection of MARKER_CAM (pixel centres at i + 0.5)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     uvw = intrinsic @ torch.tensor(MARKER_CAM, dtype=torch.float64)
     u, v = float(uvw[0] / uvw[2]), float(uvw[1] / uvw[2])
     w, h = IMAGE_WH
-    jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    disc = ((jj - u) ** 2 + (ii - v) ** 2) <= MARKER_RADIUS ** 2
-    pixels = np.full((h, w, 3), 60, np.uint8)
-    pixels[disc] = 250
-    Image.fromarray(pixels).save(path, format="PNG")
+    sub = 8  # coverage from 8 x 8 samples per pixel
+    jj, ii = np.meshgrid((np.arange(w * sub) + 0.5) / sub, (np.arange(h * sub) + 0.5) / sub)
+    inside = ((jj - u) ** 2 + (ii - v) ** 2) <= MARKER_RADIUS ** 2
+    coverage = inside.reshape(h, sub, w, sub).mean(axis=(1, 3))
+    grey = np.round(60 + 190 * coverage).astype(np.uint8)
+    Image.fromarray(np.repeat(grey[..., None], 3, axis=-1)).save(path, format="PNG")
 
 
 def make_world(root: Path) -> Path:

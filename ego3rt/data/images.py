@@ -17,6 +17,7 @@ import random
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -29,20 +30,19 @@ IMAGENET_RGB_STD = (0.229, 0.224, 0.225)
 
 def read_image(path: str | Path, expected_hw: tuple[int, int]) -> Tensor:
     """(3, H, W) uint8 RGB; UserError naming the file if it is missing, corrupt or not expected_hw."""
-    from torchvision.io import ImageReadMode, decode_image, read_file
+    from PIL import Image, UnidentifiedImageError
 
     try:
-        data = read_file(str(path))
-    except (RuntimeError, OSError):
-        raise UserError(f"{path}: missing or unreadable image file") from None
-    try:
-        image = decode_image(data, mode=ImageReadMode.RGB)
-    except RuntimeError as error:
-        raise UserError(f"{path}: corrupt image (cannot be decoded: {str(error).splitlines()[0]})") from None
-    if tuple(image.shape[-2:]) != tuple(expected_hw):
-        h, w = image.shape[-2:]
+        with Image.open(path) as file:
+            image = np.array(file.convert("RGB"))
+    except FileNotFoundError:
+        raise UserError(f"{path}: missing image file") from None
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as error:
+        raise UserError(f"{path}: corrupt image (cannot be decoded: {str(error).splitlines()[0] if str(error) else type(error).__name__})") from None
+    if image.shape[:2] != tuple(expected_hw):
+        h, w = image.shape[:2]
         raise UserError(f"{path}: image is {w}x{h}, expected {expected_hw[1]}x{expected_hw[0]} from its sample_data")
-    return image
+    return torch.from_numpy(image).permute(2, 0, 1).contiguous()
 
 
 @dataclass(frozen=True)

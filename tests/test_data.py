@@ -1,0 +1,269 @@
+"""The dataset against the devkit: projections, map targets, augmentations, collate, cache, loader."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from shapely.geometry import Point, box as shapely_box
+
+from ego3rt.classes import MAP_CLASSES
+from ego3rt.data import Batch, NuScenesDataset, build_loader, collate
+from ego3rt.data.images import CAFFE_BGR_MEAN
+from ego3rt.data.maps import map_patch
+from ego3rt.geometry.boxes import box_corners
+from ego3rt.geometry.transforms import transform_points
+from test_data_world import CAMERAS, LOCATION, MARKER_CAM, OBJECTS, VERSION, bev_map_features, handmade_config, make_world
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_world(tmp_path_factory.mktemp("handmade"))
+
+
+@pytest.fixture(scope="module")
+def nusc(world: Path):
+    from nuscenes.nuscenes import NuScenes
+
+    return NuScenes(VERSION, str(world), verbose=False)
+
+
+AUGMENTATIONS = {
+    "identity": [],
+    "nonuniform_resize": ["data.resize_hw=[90, 150]"],  # the official 1600 -> 1500 kind of resize
+    "upscale_crop": ["data.resize_hw=[135, 240]", "data.crop_hw=[100, 200]"],
+    "random_crop": ["data.resize_hw=[120, 200]", "data.crop_hw=[96, 160]", "data.random_crop=true"],
+}
+
+
+def _pixels_and_depth(batch: Batch, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    pixels, depth, _ = batch.cameras.project(points[None].float())
+    return pixels[0].double(), depth[0].double()
+
+
+@pytest.mark.parametrize("name", ["identity", "nonuniform_resize", "upscale_crop"])
+def test_gt_corners_project_like_the_devkit(world: Path, nusc, name: str) -> None:
+    """Corners of the batch's boxes through the batch's CameraRig == devkit get_sample_data + view_points (1e-3 px)."""
+    from nuscenes.utils.geometry_utils import BoxVisibility, view_points
+
+    cfg = handmade_config(world, *AUGMENTATIONS[name])
+    dataset = NuScenesDataset(cfg, "hm_train", train=False)
+    assert len(dataset) == 2
+    for i in range(len(dataset)):
+        batch = collate([dataset[i]])
+        record = dataset.records[i]
+        corners = box_corners(batch.boxes[0].double()).reshape(-1, 3)  # m*8 3
+        ours, depth = _pixels_and_depth(batch, corners)  # n m*8 2
+        h, w = batch.cameras.image_size
+        checked = 0
+        for c, cam in enumerate(record["images"]):
+            _, boxes, k = nusc.get_sample_data(cam["sample_data_token"], box_vis_level=BoxVisibility.NONE,
+                                               selected_anntokens=record["annotation_tokens"])
+            ref = np.concatenate([view_points(b.corners(), k, normalize=True)[:2].T for b in boxes])  # m*8 2
+            ref_depth = np.concatenate([b.corners()[2] for b in boxes])
+            geometry_ref = ref.copy()
+            sx, sy = cfg.data.resize_hw[1] / 160, cfg.data.resize_hw[0] / 90
+            crop = cfg.data.crop_hw or cfg.data.resize_hw
+            top, left = cfg.data.resize_hw[0] - crop[0], (cfg.data.resize_hw[1] - crop[1]) // 2
+            geometry_ref[:, 0] = ref[:, 0] * sx - left
+            geometry_ref[:, 1] = ref[:, 1] * sy - top
+            # in front of the camera and not absurdly far outside the image (float32 rig: relative error ~1e-7)
+            front = (ref_depth > 0.1) & (np.abs(geometry_ref[:, 0] - w / 2) < 1.5 * w) & (np.abs(geometry_ref[:, 1] - h / 2) < 1.5 * h)
+            checked += int(front.sum())
+            np.testing.assert_allclose(depth[c].numpy()[front], ref_depth[front], atol=1e-4)
+            np.testing.assert_allclose(ours[c].numpy()[front], geometry_ref[front], atol=1e-3)
+        assert checked >= 16, "the cameras should see some boxes"
+        assert (h, w) == (-(-crop[0] // 32) * 32, -(-crop[1] // 32) * 32)
+
+
+def test_boxes_are_filtered_and_labelled_as_the_devkit(world: Path) -> None:
+    from nuscenes.eval.detection.utils import category_to_detection_name
+
+    from ego3rt.classes import ATTRIBUTE_INDEX, CLASS_INDEX
+
+    dataset = NuScenesDataset(handmade_config(world), "hm_train", train=False)
+    sample = dataset[0]
+    kept = [o for o in OBJECTS if o[7]]
+    assert sample.boxes.shape == (len(kept), 9) and sample.boxes.dtype == torch.float32
+    assert sample.labels.tolist() == [CLASS_INDEX[category_to_detection_name(o[0])] for o in kept]
+    assert sample.attributes.tolist() == [ATTRIBUTE_INDEX[o[4]] if o[4] else -1 for o in kept]
+    # Sample 0's BEV frame is the frame the objects were placed in: positions, (l, w, h), yaw read back exactly.
+    expected = torch.tensor([[*o[1], o[2][1], o[2][0], o[2][2], o[3]] for o in kept], dtype=torch.float32)
+    torch.testing.assert_close(sample.boxes[:, :7], expected, atol=1e-4, rtol=0)
+    velocity = sample.boxes[:, 7:]
+    assert torch.isnan(velocity[2]).all()  # the barrier has one annotation: the devkit gives NaN
+    torch.testing.assert_close(velocity[0].norm(), torch.tensor(2.0), atol=1e-4, rtol=0)
+    torch.testing.assert_close(velocity[1], torch.zeros(2), atol=1e-5, rtol=0)
+
+
+def _inside_distance(geometry, x: float, y: float) -> tuple[bool, float]:
+    p = Point(x, y)
+    return geometry.contains(p), geometry.exterior.distance(p) if hasattr(geometry, "exterior") else geometry.distance(p)
+
+
+def test_map_targets_equal_get_map_mask_and_the_drawn_geometry(world: Path) -> None:
+    from nuscenes.map_expansion.map_api import NuScenesMap
+
+    cfg = handmade_config(world)
+    dataset = NuScenesDataset(cfg, "hm_train", train=False)
+    sample = dataset[0]  # its BEV frame is the frame the map was drawn in
+    grid = cfg.grid.seg
+    assert sample.maps.shape == (len(MAP_CLASSES), *grid.shape)
+    assert set(sample.maps.unique().tolist()) <= {0.0, 1.0}
+    # 1. The devkit's get_map_mask on the documented patch: ego yaw, centred half a cell forward-left.
+    pose = sample.global_from_bev.numpy()
+    yaw = np.degrees(np.arctan2(pose[1, 0], pose[0, 0]))
+    centre = pose[:2, :2] @ np.array([grid.resolution / 2, grid.resolution / 2]) + pose[:2, 3]
+    patch = (centre[0], centre[1], grid.y_max - grid.y_min, grid.x_max - grid.x_min)
+    used_patch, used_angle = map_patch(pose, grid)
+    np.testing.assert_allclose(used_patch, patch, atol=1e-9)
+    np.testing.assert_allclose(used_angle, yaw, atol=1e-9)
+    patch = used_patch  # bit-identical, so that edges exactly on a pixel centre round the same way
+    nusc_map = NuScenesMap(str(world), LOCATION)
+    polygons = nusc_map.get_map_mask(patch, yaw, ["drivable_area", "ped_crossing", "walkway", "carpark_area"], canvas_size=grid.shape)
+    assert torch.equal(sample.maps[:4], torch.from_numpy(polygons).float())
+    # 2. The drawing itself: a cell centre well inside (outside) a polygon is 1 (0), in [iy, ix] order.
+    features = bev_map_features()
+    centres = grid.cell_centres().numpy()
+    for c, name in enumerate(MAP_CLASSES[:4]):
+        shape = shapely_box(*features[name][0]) if len(features[name]) == 1 else shapely_box(*features[name][0]).union(shapely_box(*features[name][1]))
+        checked = 0
+        for iy in range(0, grid.shape[0], 3):
+            for ix in range(0, grid.shape[1], 3):
+                x, y = centres[iy, ix]
+                point = Point(x, y)
+                if shape.boundary.distance(point) > grid.resolution:
+                    assert sample.maps[c, iy, ix] == float(shape.contains(point)), (name, x, y)
+                    checked += 1
+        assert checked > 100
+    # 3. Dividers: every piece of the road divider clipped in two (the shapely-2 crash case) is drawn.
+    dividers = sample.maps[4]
+    try:
+        reference = nusc_map.get_map_mask(patch, yaw, ["road_divider", "lane_divider"], canvas_size=grid.shape).max(0)
+    except TypeError:  # devkit 1.2.0 + shapely 2: 'MultiLineString' object is not iterable
+        reference = None
+    if reference is not None:
+        assert torch.equal(dividers, torch.from_numpy(reference).float())
+    lane = nusc_map.get_map_mask(patch, yaw, ["lane_divider"], canvas_size=grid.shape)[0]
+    assert (dividers >= torch.from_numpy(lane).float()).all() and lane.sum() > 0
+    col_of = lambda x: int((x - grid.x_min) / grid.resolution)  # noqa: E731
+    row_of = lambda y: int((y - grid.y_min) / grid.resolution)  # noqa: E731
+    for x in (-10.0, 10.0):
+        for y in (4.0, 8.0, 12.0, 15.0):
+            assert dividers[row_of(y) - 1:row_of(y) + 2, col_of(x) - 1:col_of(x) + 2].max() == 1, (x, y)
+    assert dividers[row_of(-12.0), col_of(0.0)] == 0 and dividers[row_of(12.0), col_of(0.0)] == 0
+
+
+def _marker_centroid(image: torch.Tensor, normalization: str, hw: tuple[int, int]) -> tuple[float, float]:
+    """(u, v) centroid of the bright disc above the background in a normalised (3, H, W) image (centres at i + 0.5)."""
+    gray = (image + torch.tensor(CAFFE_BGR_MEAN)[:, None, None]).mean(0) if normalization == "caffe" else image.mean(0)
+    gray = gray[: hw[0], : hw[1]]  # the padding is not part of the picture
+    h, w = gray.shape
+    background = gray.median()
+    weight = (gray - background).clamp(min=0)
+    weight[weight < 0.02 * weight.max()] = 0  # JPEG-free PNG, but photometric noise
+    v, u = torch.meshgrid(torch.arange(h) + 0.5, torch.arange(w) + 0.5, indexing="ij")
+    return float((weight * u).sum() / weight.sum()), float((weight * v).sum() / weight.sum())
+
+
+@pytest.mark.parametrize("name", list(AUGMENTATIONS))
+@pytest.mark.parametrize("train", [False, True])
+def test_images_boxes_and_maps_stay_consistent_under_augmentation(world: Path, name: str, train: bool) -> None:
+    """The marker seen in the augmented image sits where the batch's rig projects it; BEV targets are untouched."""
+    torch.manual_seed(0)
+    cfg = handmade_config(world, *AUGMENTATIONS[name])
+    reference = NuScenesDataset(handmade_config(world), "hm_train", train=False)[1]
+    sample = NuScenesDataset(cfg, "hm_train", train=train)[1]
+    batch = collate([sample])
+    marker = torch.tensor(MARKER_CAM, dtype=torch.float32)
+    for c in range(len(CAMERAS)):
+        marker_bev = transform_points(batch.cameras.ego_from_cam[0, c], marker[None])  # 1 3
+        pixels, _, visible = batch.cameras.project(marker_bev[None])
+        assert visible[0, c, 0]
+        u, v = _marker_centroid(batch.images[0, c], cfg.data.normalization, cfg.data.crop_hw or cfg.data.resize_hw)
+        assert abs(u - float(pixels[0, c, 0, 0])) < 0.1 and abs(v - float(pixels[0, c, 0, 1])) < 0.1, (c, u, v, pixels[0, c, 0])
+    torch.testing.assert_close(sample.boxes, reference.boxes, equal_nan=True)
+    assert torch.equal(sample.maps, reference.maps)
+    torch.testing.assert_close(sample.cameras.ego_from_cam, reference.cameras.ego_from_cam)
+
+
+def test_photometric_distortion_changes_pixels_not_geometry(world: Path) -> None:
+    torch.manual_seed(1)
+    cfg = handmade_config(world)
+    plain = NuScenesDataset(cfg, "hm_train", train=False)[0]
+    distorted = NuScenesDataset(cfg, "hm_train", train=True)[0]
+    assert not torch.equal(plain.images, distorted.images)
+    torch.testing.assert_close(plain.cameras.intrinsics, distorted.cameras.intrinsics)
+    off = NuScenesDataset(handmade_config(world, "data.photometric=false"), "hm_train", train=True)[0]
+    assert torch.equal(plain.images, off.images)
+
+
+def test_normalisation_styles(world: Path) -> None:
+    caffe = NuScenesDataset(handmade_config(world), "hm_train", train=False)[0].images
+    imagenet = NuScenesDataset(handmade_config(world, "data.normalization=imagenet"), "hm_train", train=False)[0].images
+    # background grey 60 (R = G = B): caffe gives 60 - BGR mean, imagenet (60/255 - mean) / std (RGB)
+    torch.testing.assert_close(caffe[0, :, 0, 0], torch.tensor([60 - 103.53, 60 - 116.28, 60 - 123.675]), atol=1.0, rtol=0)
+    expected = (60 / 255 - torch.tensor([0.485, 0.456, 0.406])) / torch.tensor([0.229, 0.224, 0.225])
+    torch.testing.assert_close(imagenet[0, :, 0, 0], expected, atol=0.02, rtol=0)
+    assert (caffe[:, :, 90:] == 0).all()  # padding rows 90..95 are zero
+
+
+def test_collate_pads_different_camera_counts_with_the_mask(world: Path) -> None:
+    three = NuScenesDataset(handmade_config(world), "hm_train", train=False)[0]
+    two = NuScenesDataset(handmade_config(world, "data.cameras=[CAM_BACK, CAM_FRONT]"), "hm_val", train=False)[1]
+    batch = collate([two, three])
+    assert batch.images.shape == (2, 3, 3, 96, 160)
+    assert batch.cameras.valid.tolist() == [[True, True, False], [True, True, True]]
+    assert (batch.images[0, 2] == 0).all() and torch.equal(batch.images[0, :2], two.images)
+    assert torch.equal(batch.cameras.intrinsics[0, 2], torch.eye(3)) and torch.equal(batch.cameras.ego_from_cam[0, 2], torch.eye(4))
+    assert batch.camera_names == [["CAM_BACK", "CAM_FRONT"], list(CAMERAS)]
+    assert batch.sample_tokens == [two.sample_token, three.sample_token] and batch.global_from_bev.dtype == torch.float64
+    assert [len(b) for b in batch.boxes] == [len(two.boxes), len(three.boxes)]
+    _, _, visible = batch.cameras.project(torch.tensor([[[0.0, 0.0, 10.0]]] * 2))
+    assert not visible[0, 2].any()
+    moved = batch.to("cpu")
+    assert isinstance(moved, Batch) and moved.maps.shape == (2, 5, 80, 80)
+
+
+def test_index_is_cached_and_rebuilt_when_the_grid_or_a_table_changes(tmp_path: Path) -> None:
+    root = make_world(tmp_path)
+    first = NuScenesDataset(handmade_config(root), "hm_train", train=False)
+    assert first.index.built
+    second = NuScenesDataset(handmade_config(root), "hm_train", train=False)
+    assert not second.index.built and second.index.path == first.index.path
+    assert [r["token"] for r in second.records] == [r["token"] for r in first.records]
+    coarse = NuScenesDataset(handmade_config(root, "grid.seg_resolution=0.8"), "hm_train", train=False)
+    assert coarse.index.built and coarse.index.path != first.index.path and coarse[0].maps.shape == (5, 40, 40)
+    table = root / VERSION / "sample_annotation.json"
+    stat = table.stat()
+    os.utime(table, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))
+    assert NuScenesDataset(handmade_config(root), "hm_train", train=False).index.built
+    # a damaged cache file is rebuilt, never trusted
+    path = NuScenesDataset(handmade_config(root), "hm_train", train=False).index.path
+    (path / "index.pt").write_bytes(b"garbage")
+    again = NuScenesDataset(handmade_config(root), "hm_train", train=False)
+    assert again.index.built and len(again) == 2
+
+
+def test_loader_batches_every_sample_once_with_workers(world: Path) -> None:
+    cfg = handmade_config(world)
+    loader = build_loader(cfg, "hm_val", train=False, batch_size=2, workers=2)
+    tokens = [t for batch in loader for t in batch.sample_tokens]
+    assert sorted(tokens) == ["s10", "s11"]
+    train = build_loader(cfg, "hm_train", train=True, batch_size=1, workers=0, seed=3)
+    again = build_loader(cfg, "hm_train", train=True, batch_size=1, workers=0, seed=3)
+    assert [b.sample_tokens for b in train] == [b.sample_tokens for b in again]
+    assert not hasattr(train.sampler, "set_epoch")  # no distributed group here
+
+
+def test_root_without_maps_gives_no_map_targets(tmp_path: Path) -> None:
+    import shutil
+
+    root = make_world(tmp_path)
+    shutil.rmtree(root / "maps" / "expansion")
+    with pytest.warns(UserWarning, match="no map expansion"):
+        dataset = NuScenesDataset(handmade_config(root), "hm_train", train=False)
+    assert dataset[0].maps is None and collate([dataset[0], dataset[1]]).maps is None
