@@ -108,6 +108,8 @@ def test_best_checkpoint_and_log_records(tmp_path: Path) -> None:
     assert [r["step"] for r in steps] == list(range(1, 33))
     assert {"step", "epoch", "lr", "loss", "mse", "l1", "grad_norm", "samples_per_s"} <= set(steps[0])
     assert steps[0]["loss"] == pytest.approx(steps[0]["mse"] + steps[0]["l1"])
+    assert steps[0]["lr"] == pytest.approx(1e-2 / 3)  # the lr the first step used: warm-up from 1/3
+    assert steps[-1]["lr"] < steps[3]["lr"]
     assert (tmp_path / "tensorboard").is_dir()
 
 

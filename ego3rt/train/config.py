@@ -12,8 +12,10 @@ iterations from 1/3 of the lr, then a cosine down to 4e-5, 24 epochs. Where we d
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
+
+from ego3rt.train.loss_config import AugmentConfig, DecodeConfig, LossConfig
 
 # "det": detection only. "seg": segmentation only (the paper's single-task segmentation).
 # "joint": detection + segmentation trained together. "seg_frozen": the paper's second
@@ -51,6 +53,9 @@ class TrainConfig:
     eval_every: int = 1  # epochs between evaluations (0: never); the best checkpoint is kept
     keep_checkpoints: int = 2  # most recent step checkpoints kept besides the best
     progress: bool = True  # tqdm bar on rank 0
+    # Targets / losses and the BEV feature augmentation (their owners document the fields).
+    loss: LossConfig = field(default_factory=LossConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
         positive = {"batch_size": self.batch_size, "accumulate": self.accumulate, "keep_checkpoints": self.keep_checkpoints}
@@ -78,3 +83,4 @@ class EvalConfig:
     seg_threshold: float = 0.5
     batch_size: int = 1
     max_boxes_per_sample: int = 500  # the nuScenes detection challenge's limit
+    decode: DecodeConfig = field(default_factory=DecodeConfig)

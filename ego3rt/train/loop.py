@@ -133,7 +133,11 @@ class _Trainer:
         sampler = getattr(self.loader, "sampler", None)
         if hasattr(sampler, "set_epoch"):
             sampler.set_epoch(self.epoch)
-        seed_everything(_epoch_seed(self.tc.seed, self.epoch, self.info.rank))
+        seed = _epoch_seed(self.tc.seed, self.epoch, self.info.rank)
+        seed_everything(seed)
+        generator = getattr(self.loader, "generator", None)  # shuffling and worker seeds, when the loader has one
+        if generator is not None:
+            generator.manual_seed(seed)
         batches = iter(self.loader)
         done = self.step - self.epoch * self.steps_per_epoch
         for _ in range(done * self.tc.accumulate):  # replays the data side exactly, without training
@@ -147,18 +151,18 @@ class _Trainer:
     def _run_epoch(self, bar: tqdm) -> None:
         tc = self.tc
         batches, done = self._batches()
-        self.model.train()
+        self._train_mode()
         for step_in_epoch in range(done, self.steps_per_epoch):
             first = step_in_epoch * tc.accumulate
             group = min(tc.accumulate, self.micro_per_epoch - first)
             started = time.perf_counter()
+            lr = self.optimizer.param_groups[-1]["lr"]  # this step's lr (the base group's)
             losses = self._optimiser_step([next(batches) for _ in range(group)])
             self.step += 1
             rate = group * tc.batch_size * self.info.world_size / max(time.perf_counter() - started, 1e-9)
             bar.update(1)
             bar.set_postfix(loss=f"{losses['loss']:.4f}", samples_per_s=f"{rate:.2f}")
             if tc.log_every and (self.step % tc.log_every == 0 or self.step == 1):
-                lr = self.optimizer.param_groups[-1]["lr"]
                 self.logger.log("train", self.step, self.epoch, {"lr": lr, **losses, "samples_per_s": rate})
             end_of_epoch = step_in_epoch == self.steps_per_epoch - 1 or self.step == self.total_steps
             if end_of_epoch:
@@ -166,6 +170,12 @@ class _Trainer:
             if tc.checkpoint_every and self.step % tc.checkpoint_every == 0:
                 self._save(self.epoch)
         self._end_epoch()
+
+    def _train_mode(self) -> None:
+        if self.parts.train_mode is not None:
+            self.parts.train_mode(self.model, self.tc.mode)
+        else:
+            self.model.train()
 
     def _optimiser_step(self, micro_batches: list[Any]) -> dict[str, float]:
         sums: dict[str, torch.Tensor] = {}
@@ -204,7 +214,7 @@ class _Trainer:
         metrics = None
         if self.parts.evaluate is not None and every and ((self.epoch + 1) % every == 0 or finished):
             metrics = self.parts.evaluate(unwrap(self.model), self.cfg, self.info, self.run_dir, self.step)
-            self.model.train()
+            self._train_mode()
         self.epoch += 1
         best = False
         if metrics is not None and self.info.is_main:

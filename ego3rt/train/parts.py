@@ -3,6 +3,14 @@
 :class:`TrainParts` is the seam between the generic loop (:mod:`ego3rt.train.loop`) and the
 model, data, losses and evaluation. :func:`ego3rt_parts` returns the real ones; tests hand the
 loop small stand-ins with the same shape.
+
+Training modes (``train.mode``)::
+
+    det         detection head trained (a segmentation head, if built, is frozen)
+    seg         segmentation head trained with the representation (a detection head is frozen)
+    joint       both heads and the representation, losses summed
+    seg_frozen  the paper's second stage: representation + detection head frozen (and kept in
+                eval mode, so their BatchNorm statistics stay), only the segmentation head learns
 """
 
 from __future__ import annotations
@@ -15,7 +23,10 @@ from typing import Any
 import torch
 from torch import nn
 
-from ego3rt.train.distributed import DistInfo
+from ego3rt.errors import UserError
+from ego3rt.train.distributed import DistInfo, unwrap
+
+DET_MODES, SEG_MODES = ("det", "joint"), ("seg", "joint", "seg_frozen")
 
 
 @dataclass(frozen=True)
@@ -34,8 +45,89 @@ class TrainParts:
     evaluate: Callable[[nn.Module, Any, DistInfo, Path, int], dict[str, float] | None] | None = None
     # metrics -> a number to maximise, for keeping the best checkpoint
     score: Callable[[dict[str, float]], float] | None = None
+    # (model, mode) -> puts the model in training mode (frozen parts may stay in eval mode)
+    train_mode: Callable[[nn.Module, str], None] | None = None
+
+
+def _frozen_modules(model: nn.Module, mode: str) -> list[nn.Module]:
+    if mode == "seg_frozen":
+        return [*model.representation_modules(), *([model.det_head] if model.det_head is not None else [])]
+    if mode == "det":
+        return [model.seg_head] if model.seg_head is not None else []
+    if mode == "seg":
+        return [model.det_head] if model.det_head is not None else []
+    return []
+
+
+def freeze(model: nn.Module, mode: str) -> None:
+    """requires_grad False on what ``mode`` does not train; UserError when a needed head is missing."""
+    if mode in DET_MODES and model.det_head is None:
+        raise UserError(f"train.mode '{mode}': needs a detection head (set model.det_head=true)")
+    if mode in SEG_MODES and model.seg_head is None:
+        raise UserError(f"train.mode '{mode}': needs a segmentation head (set model.seg_head=true)")
+    for module in _frozen_modules(model, mode):
+        module.requires_grad_(False)
+
+
+def train_mode(model: nn.Module, mode: str) -> None:
+    model.train()
+    if mode == "seg_frozen":
+        for module in _frozen_modules(unwrap(model), mode):
+            module.eval()
+
+
+class Ego3rtLosses:
+    """(model, batch, device, cfg) -> the weighted detection and/or segmentation terms of ``train.mode``."""
+
+    def __call__(self, model: nn.Module, batch: Any, device: torch.device, cfg: Any) -> dict[str, torch.Tensor]:
+        from ego3rt.train.losses import DetectionLoss, SegmentationLoss
+        from ego3rt.train.targets import build_targets
+
+        mode, loss_cfg = cfg.train.mode, cfg.train.loss
+        batch = batch.to(device)
+        boxes, maps, valid, bev_from_aug = batch.boxes, batch.maps, None, None
+        if cfg.train.augment.enabled:  # drawn from the global RNG, which checkpoints capture
+            from ego3rt.train.augment import BevAugmentation
+
+            aug = BevAugmentation.draw(len(batch.boxes), cfg.train.augment)
+            bev_from_aug, boxes = aug.bev_from_aug.to(device), aug.boxes(batch.boxes)
+            if maps is not None:
+                maps, valid = aug.maps(maps, cfg.grid.seg)
+        out = model(batch.images, batch.cameras, bev_from_aug)
+        terms: dict[str, torch.Tensor] = {}
+        if mode in DET_MODES:
+            attributes = batch.attributes if cfg.model.attr_head else None
+            targets = build_targets(boxes, batch.labels, cfg.grid.det, loss_cfg, attributes)
+            terms.update(DetectionLoss(loss_cfg)(out.det, targets))
+            terms.pop("det.total")
+        if mode in SEG_MODES:
+            if maps is None:
+                raise UserError(f"data: {cfg.data.dataroot} has no map targets (maps/expansion), but train.mode '{mode}' needs them")
+            terms.update(SegmentationLoss(loss_cfg)(out.seg, maps, valid))
+            terms.pop("seg.total")
+        return terms
+
+
+def evaluate(model: nn.Module, cfg: Any, info: DistInfo, run_dir: Path, step: int) -> dict[str, float] | None:
+    """Official metrics on the validation split (every rank infers its share; rank 0 scores)."""
+    from ego3rt.eval.model_io import decoder_for
+    from ego3rt.eval.pipeline import evaluate_model, headline
+
+    decode = decoder_for(cfg) if cfg.train.mode in DET_MODES else None
+    out_dir = Path(run_dir) / "eval" / f"step_{step:08d}"
+    metrics = evaluate_model(model, cfg, cfg.data.val_split, out_dir, info.device, decode, info, extra={"step": step})
+    return None if metrics is None else headline(metrics)
 
 
 def ego3rt_parts() -> TrainParts:
     """The real model, data, losses and evaluation of ego3rt."""
-    raise NotImplementedError("wired in when ego3rt.model / ego3rt.data / ego3rt.train.losses land")
+    from ego3rt.data import build_loader
+    from ego3rt.eval.pipeline import score
+    from ego3rt.model import build_model
+
+    def loader(cfg: Any, split: str, train: bool, batch_size: int, workers: int, distributed: bool) -> Any:
+        return build_loader(cfg, split, train, batch_size, workers, distributed, seed=cfg.train.seed)
+
+    return TrainParts(build_model=build_model, build_loader=loader, losses=Ego3rtLosses(),
+                      backbone_parameters=lambda model: model.backbone_parameters(), freeze=freeze,
+                      evaluate=evaluate, score=score, train_mode=train_mode)
