@@ -20,6 +20,7 @@ from ego3rt.errors import UserError
 # Subcommand name -> module. Keep in the order a user meets them.
 COMMANDS = {
     "config": "ego3rt.commands.config",
+    "index": "ego3rt.commands.index",
     "eval": "ego3rt.commands.eval",
     "predict": "ego3rt.commands.predict",
 }

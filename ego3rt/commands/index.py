@@ -1,0 +1,34 @@
+"""``ego3rt index``: build (or check) the cached dataset index of a split, with its map targets."""
+
+from __future__ import annotations
+
+import argparse
+
+from ego3rt.commands.config import add_config_arguments
+
+HELP = "build the cached index (sample records + BEV map targets) of a nuScenes-format root's split"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, metavar="DIR", help="dataroot holding <version>/*.json (and maps/expansion)")
+    parser.add_argument("--split", action="append", default=None, metavar="S",
+                        help="split name (built-in or from <version>/splits.json; repeatable); default: data.train_split and data.val_split")
+    add_config_arguments(parser)
+    parser.add_argument("--rebuild", action="store_true", help="rebuild even when a valid cached index exists")
+    parser.add_argument("--skip-bad", action="store_true", help="leave out samples with bad input (warned and counted) instead of failing")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ego3rt.config import load_run_config
+    from ego3rt.data.index import load_index
+
+    cfg = load_run_config(args.config, [*args.overrides, f"data.dataroot={args.data}"])
+    splits = args.split or [cfg.data.train_split, cfg.data.val_split]
+    for split in splits:
+        index = load_index(cfg, split, skip_bad=args.skip_bad or cfg.data.skip_bad, rebuild=args.rebuild)
+        boxes = sum(len(r["boxes"]) for r in index.records)
+        state = "built" if index.built else "cached"
+        maps = "with map targets" if index.maps is not None else "without map targets"
+        skipped = f", {len(index.skipped)} bad samples skipped" if index.skipped else ""
+        print(f"{split}: {len(index.records)} samples, {boxes} boxes, {maps}{skipped} ({state}: {index.path})")
+    return 0
