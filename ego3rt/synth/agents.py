@@ -1,0 +1,137 @@
+"""Agents of the 10 detection classes: sizes, colours, straight constant-velocity motion.
+
+An agent moves along its heading ``yaw`` at ``speed`` (m/s) from ``start`` (its position at
+scene time 0); the ego is the same kind of object. Box centres sit at z = h / 2 on the ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ego3rt.classes import ATTRIBUTE_INDEX, CLASS_INDEX, DETECTION_CLASSES
+
+# nuScenes category written for each detection class (the devkit maps it back to the class).
+CATEGORY = {
+    "car": "vehicle.car", "truck": "vehicle.truck", "bus": "vehicle.bus.rigid", "trailer": "vehicle.trailer",
+    "construction_vehicle": "vehicle.construction", "pedestrian": "human.pedestrian.adult",
+    "motorcycle": "vehicle.motorcycle", "bicycle": "vehicle.bicycle", "traffic_cone": "movable_object.trafficcone",
+    "barrier": "movable_object.barrier",
+}
+# Mean size (l, w, h) per class, near the nuScenes training-set means.
+MEAN_LWH = {
+    "car": (4.63, 1.96, 1.74), "truck": (6.94, 2.52, 2.84), "bus": (11.2, 2.94, 3.47), "trailer": (12.3, 2.90, 3.87),
+    "construction_vehicle": (6.37, 2.73, 3.19), "pedestrian": (0.73, 0.67, 1.77), "motorcycle": (2.11, 0.77, 1.47),
+    "bicycle": (1.70, 0.61, 1.29), "traffic_cone": (0.42, 0.41, 1.08), "barrier": (0.48, 2.49, 0.99),
+}
+# Base colour per class (RGB in [0, 1]); each instance varies around it.
+BASE_COLOUR = {
+    "car": (0.55, 0.10, 0.12), "truck": (0.92, 0.90, 0.86), "bus": (0.95, 0.75, 0.10), "trailer": (0.62, 0.66, 0.70),
+    "construction_vehicle": (0.95, 0.55, 0.05), "pedestrian": (0.20, 0.30, 0.65), "motorcycle": (0.08, 0.08, 0.10),
+    "bicycle": (0.10, 0.60, 0.30), "traffic_cone": (1.00, 0.40, 0.00), "barrier": (0.95, 0.95, 0.95),
+}
+EGO_LWH = (4.08, 1.85, 1.56)
+MOVING_SPEED = 0.5  # m/s: above it a vehicle or pedestrian is "moving"
+
+
+@dataclass
+class AgentList:
+    """Agents being spawned, in priority order (earlier ones win collisions)."""
+
+    rng: np.random.Generator
+    rows: list[tuple] = field(default_factory=list)
+
+    def size(self, name: str, h: float | None = None) -> np.ndarray:
+        lwh = np.array(MEAN_LWH[name]) * np.exp(self.rng.normal(0.0, 0.07, 3))
+        if h is not None:
+            lwh[2] = h * float(np.exp(self.rng.normal(0.0, 0.04)))
+        return lwh
+
+    def add(self, name: str, xy, yaw: float, speed: float, attribute: str, lwh: np.ndarray | None = None) -> np.ndarray:
+        """Add one agent; returns its (l, w, h)."""
+        lwh = self.size(name) if lwh is None else lwh
+        colour = np.clip(np.array(BASE_COLOUR[name]) * float(self.rng.uniform(0.75, 1.15)) + self.rng.normal(0, 0.05, 3), 0, 1)
+        attr = ATTRIBUTE_INDEX[attribute] if attribute else -1
+        self.rows.append((CLASS_INDEX[name], float(xy[0]), float(xy[1]), float(yaw), float(speed), attr, *lwh, *colour))
+        return lwh
+
+    def freeze(self) -> "Agents":
+        a = np.array(self.rows, dtype=np.float64).reshape(-1, 12)
+        return Agents(cls=a[:, 0].astype(np.int64), start=a[:, 1:3], yaw=a[:, 3], speed=a[:, 4],
+                      attribute=a[:, 5].astype(np.int64), lwh=a[:, 6:9], colour=a[:, 9:12].astype(np.float32))
+
+
+@dataclass(frozen=True)
+class Agents:
+    """M agents. cls (M,) index into DETECTION_CLASSES; attribute (M,) index into ATTRIBUTES or -1."""
+
+    cls: np.ndarray
+    start: np.ndarray  # (M, 2) global xy at scene time 0
+    yaw: np.ndarray  # (M,)
+    speed: np.ndarray  # (M,)
+    attribute: np.ndarray
+    lwh: np.ndarray  # (M, 3)
+    colour: np.ndarray  # (M, 3) float32
+
+    def __len__(self) -> int:
+        return len(self.cls)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """(M, 2) global m/s."""
+        return self.speed[:, None] * np.stack([np.cos(self.yaw), np.sin(self.yaw)], -1)
+
+    def xy_at(self, t: float | np.ndarray) -> np.ndarray:
+        """(M, 2) at scene time t, or (T, M, 2) for times (T,)."""
+        t = np.asarray(t, dtype=np.float64)
+        return self.start + t[..., None, None] * self.velocity
+
+    def boxes_at(self, t: float) -> np.ndarray:
+        """(M, 7) global boxes (x, y, z, l, w, h, yaw) at scene time t."""
+        xy = self.xy_at(t)
+        return np.concatenate([xy, self.lwh[:, 2:] / 2, self.lwh, self.yaw[:, None]], -1)
+
+    def subset(self, keep: np.ndarray) -> "Agents":
+        return Agents(self.cls[keep], self.start[keep], self.yaw[keep], self.speed[keep], self.attribute[keep],
+                      self.lwh[keep], self.colour[keep])
+
+    def class_names(self) -> list[str]:
+        return [DETECTION_CLASSES[i] for i in self.cls]
+
+
+def footprint_aabb(xy: np.ndarray, lwh: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(..., 4) axis-aligned half extents and centre of rotated footprints: cx, cy, hx, hy."""
+    c, s = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
+    hx = (lwh[..., 0] * c + lwh[..., 1] * s) / 2
+    hy = (lwh[..., 0] * s + lwh[..., 1] * c) / 2
+    return np.stack(np.broadcast_arrays(xy[..., 0], xy[..., 1], hx, hy), -1)
+
+
+def resolve_collisions(agents: Agents, times: np.ndarray, margin: float = 0.15) -> Agents:
+    """Drop every agent whose footprint overlaps an earlier (higher-priority) kept agent at any time.
+
+    times: (T,) scene times checked. Footprints are the rotated boxes' axis-aligned hulls, which
+    are exact for the axis-aligned headings of the town's traffic.
+    """
+    xy = agents.xy_at(times)  # t m 2
+    fp = footprint_aabb(xy, agents.lwh[None], agents.yaw[None])  # t m 4
+    dx = np.abs(fp[:, :, None, 0] - fp[:, None, :, 0]) < fp[:, :, None, 2] + fp[:, None, :, 2] + margin
+    dy = np.abs(fp[:, :, None, 1] - fp[:, None, :, 1]) < fp[:, :, None, 3] + fp[:, None, :, 3] + margin
+    overlap = (dx & dy).any(axis=0)  # m m
+    keep = np.ones(len(agents), dtype=bool)
+    for i in range(len(agents)):
+        if keep[i] and i > 0 and (overlap[i, :i] & keep[:i]).any():
+            keep[i] = False
+    return agents.subset(keep)
+
+
+def moving_attribute(name: str, speed: float, parked: bool) -> str:
+    """The nuScenes attribute that agrees with an agent's motion."""
+    if name in ("car", "truck", "bus", "trailer", "construction_vehicle"):
+        return "vehicle.moving" if speed > MOVING_SPEED else "vehicle.parked" if parked else "vehicle.stopped"
+    if name == "pedestrian":
+        return "pedestrian.moving" if speed > MOVING_SPEED else "pedestrian.standing"
+    if name in ("motorcycle", "bicycle"):
+        return "cycle.with_rider" if not parked else "cycle.without_rider"
+    return ""

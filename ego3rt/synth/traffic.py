@@ -1,0 +1,229 @@
+"""One scene's ego drive and agents, placed where they belong in the town.
+
+The ego drives straight along a lane of a two-lane-per-direction road. Every scene has, near
+the ego: road works in the opposite kerb lane (barriers, cones, a construction vehicle, workers),
+a truck with a trailer and a bus in the opposite inner lane, pedestrians, a parked bicycle and
+motorcycle on the walkway. Elsewhere: lanes of moving or queued traffic, kerb parking,
+carparks, pedestrians walking, standing or sitting on walkways and crossings, cyclists.
+Agents that would collide (at any key frame) with the ego or an earlier agent are dropped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ego3rt.synth.agents import EGO_LWH, AgentList, Agents, moving_attribute, resolve_collisions
+from ego3rt.synth.town import CROSSING_WIDTH, LANE_WIDTH, WALKWAY_WIDTH, Road, Segment, Town
+
+KEY_FRAME_PERIOD = 0.5  # s (2 Hz)
+NEAR = 75.0  # m: agents that never come this close to the ego are not spawned
+
+
+@dataclass(frozen=True)
+class EgoPath:
+    """The ego drives from ``start`` along ``yaw`` at ``speed``: global_from_ego at time t."""
+
+    start: tuple[float, float]
+    yaw: float
+    speed: float
+
+    def pose(self, t: float) -> tuple[float, float, float]:
+        """(x, y, yaw) of the ego at scene time t (s)."""
+        return (self.start[0] + self.speed * t * math.cos(self.yaw), self.start[1] + self.speed * t * math.sin(self.yaw), self.yaw)
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    ego: EgoPath
+    agents: Agents
+    duration: float
+
+
+def _segment_at(town: Town, road_index: int, s: float) -> Segment:
+    segs = [seg for seg in town.segments if seg.road == road_index]
+    return min(segs, key=lambda seg: 0.0 if seg.s0 <= s <= seg.s1 else min(abs(s - seg.s0), abs(s - seg.s1)))
+
+
+def _lane_xy(road: Road, s: float, direction: int, lane: int, extra: float = 0.0) -> np.ndarray:
+    off = road.lane_offset(direction, lane)
+    return road.point(s, off + np.sign(off) * extra)
+
+
+def _works(out: AgentList, road: Road, seg: Segment, centre: float, direction: int) -> None:
+    """Road works in the kerb lane (lane 1) of ``direction``, about 18 m long around s = centre."""
+    rng = out.rng
+    length = 18.0
+    s0 = float(np.clip(centre - length / 2, seg.s0 + CROSSING_WIDTH + 3, seg.s1 - CROSSING_WIDTH - 3 - length))
+    heading = road.heading(direction)
+    inner = road.lane_offset(direction, 1) - np.sign(road.lane_offset(direction, 1)) * 1.45
+    cv = out.size("construction_vehicle")
+    out.add("construction_vehicle", road.point(s0 + length / 2, road.lane_offset(direction, 1) + np.sign(road.lane_offset(direction, 1)) * 0.3),
+            heading + (math.pi if rng.random() < 0.5 else 0.0), 0.0, "vehicle.parked" if rng.random() < 0.7 else "vehicle.stopped", cv)
+    for s in np.arange(s0 + 2.0, s0 + length - 1.0, 2.75):  # barriers face across the road: their w runs along it
+        out.add("barrier", road.point(s, inner), heading + math.pi / 2, 0.0, "")
+    for k, s in enumerate(np.linspace(s0 - 6.0, s0 - 0.5, 4)):  # a taper of cones before and after
+        taper = road.lane_offset(direction, 1) + (inner - road.lane_offset(direction, 1)) * (k + 1) / 4
+        out.add("traffic_cone", road.point(s, taper), float(rng.uniform(-math.pi, math.pi)), 0.0, "")
+        out.add("traffic_cone", road.point(s0 + length + 0.5 + (s0 - 0.5 - s), taper), float(rng.uniform(-math.pi, math.pi)), 0.0, "")
+    for _ in range(2):  # workers
+        speed = float(rng.choice([0.0, 0.6]))
+        out.add("pedestrian", road.point(s0 + float(rng.uniform(2, length - 2)), road.lane_offset(direction, 1) + float(rng.uniform(-1, 1))),
+                heading + float(rng.choice([0.0, math.pi])), speed, moving_attribute("pedestrian", speed, False))
+
+
+def _walkway_people(out: AgentList, rect: tuple[float, float, float, float], count: int) -> None:
+    rng = out.rng
+    x0, y0, x1, y1 = rect
+    along_x = (x1 - x0) >= (y1 - y0)
+    for _ in range(count):
+        xy = (float(rng.uniform(x0 + 0.4, x1 - 0.4)), float(rng.uniform(y0 + 0.4, y1 - 0.4)))
+        yaw = (0.0 if along_x else math.pi / 2) + float(rng.choice([0.0, math.pi]))
+        kind = rng.random()
+        if kind < 0.6:
+            speed = float(rng.uniform(0.8, 1.6))
+            out.add("pedestrian", xy, yaw, speed, "pedestrian.moving")
+        elif kind < 0.88:
+            out.add("pedestrian", xy, float(rng.uniform(-math.pi, math.pi)), 0.0, "pedestrian.standing")
+        else:
+            out.add("pedestrian", xy, float(rng.uniform(-math.pi, math.pi)), 0.0, "pedestrian.sitting_lying_down",
+                    out.size("pedestrian", h=1.05))
+
+
+def _parked_cycle(out: AgentList, road: Road, s: float, direction: int, name: str) -> None:
+    """A bicycle or motorcycle without rider on the walkway by the kerb of ``direction``'s side."""
+    off = road.lane_offset(direction, road.lanes - 1)
+    across = np.sign(off) * (road.half_width + WALKWAY_WIDTH - 0.7)  # by the building side, clear of the riders
+    out.add(name, road.point(s, across), road.heading(direction) + float(out.rng.choice([0.0, math.pi])), 0.0,
+            "cycle.without_rider", out.size(name, h=1.1 if name == "bicycle" else 1.3))
+
+
+def _lane_traffic(out: AgentList, road: Road, seg: Segment, direction: int, lane: int, density: float) -> None:
+    """Moving traffic, a queue at the next intersection, or (kerb lane) parked vehicles."""
+    rng = out.rng
+    heading = road.heading(direction)
+    lo, hi = seg.s0 + CROSSING_WIDTH + 2.0, seg.s1 - CROSSING_WIDTH - 2.0
+    mode = rng.choice(["moving", "queue", "parked"] if lane == road.lanes - 1 and road.lanes > 1 else ["moving", "moving", "queue"])
+    if mode == "moving":
+        speed = float(rng.uniform(3.0, 12.0))
+        mix = (["car"] * 14 + ["truck", "truck", "bus", "motorcycle", "motorcycle", "bicycle", "trailer"])
+        s = lo + float(rng.uniform(0, 10))
+        while s < hi:
+            name = str(rng.choice(mix))
+            if name == "bicycle":  # a cyclist keeps to the kerb side of the lane at cycling speed
+                if lane == road.lanes - 1:
+                    out.add(name, _lane_xy(road, s, direction, lane, 1.0), heading, min(speed, 5.0), "cycle.with_rider",
+                            out.size("bicycle", h=1.7))
+                s += 4.0 + float(rng.uniform(8, 30)) / density
+                continue
+            if name == "trailer":  # a truck pulling a trailer
+                lwh = out.size("truck")
+                s_truck = s + 12.3 / 2 + 0.6 + lwh[0] / 2
+                if direction < 0:
+                    s_truck = s - 12.3 / 2 - 0.6 - lwh[0] / 2
+                out.add("truck", _lane_xy(road, s_truck, direction, lane), heading, speed, "vehicle.moving", lwh)
+            h = 1.6 if name == "motorcycle" else None
+            lwh = out.add(name, _lane_xy(road, s, direction, lane), heading, speed,
+                          "cycle.with_rider" if name == "motorcycle" else "vehicle.moving", out.size(name, h=h))
+            s += lwh[0] + (20.0 if name == "trailer" else 0.0) + float(rng.uniform(6, 30)) / density
+    elif mode == "queue":
+        s_front = hi - 1.0 if direction > 0 else lo + 1.0
+        for _ in range(int(rng.integers(1, 5))):
+            name = str(rng.choice(["car"] * 6 + ["truck", "bus", "motorcycle"]))
+            lwh = out.size(name, h=1.6 if name == "motorcycle" else None)
+            centre = s_front - direction * lwh[0] / 2
+            out.add(name, _lane_xy(road, centre, direction, lane), heading, 0.0,
+                    "cycle.with_rider" if name == "motorcycle" else "vehicle.stopped", lwh)
+            s_front = centre - direction * (lwh[0] / 2 + float(rng.uniform(1.5, 3.5)))
+    else:
+        s = lo
+        while s < hi:
+            name = str(rng.choice(["car"] * 8 + ["truck", "trailer", "motorcycle"]))
+            lwh = out.size(name, h=1.3 if name == "motorcycle" else None)
+            if s + lwh[0] > hi:
+                break
+            out.add(name, _lane_xy(road, s + lwh[0] / 2, direction, lane, 0.4), heading, 0.0,
+                    "cycle.without_rider" if name == "motorcycle" else "vehicle.parked", lwh)
+            s += lwh[0] + float(rng.uniform(1.0, 12.0)) / density
+
+
+def build_scene(town: Town, rng: np.random.Generator, samples: int, density: float = 1.0) -> SceneSpec:
+    duration = (samples - 1) * KEY_FRAME_PERIOD
+    wide = [i for i, r in enumerate(town.roads) if r.lanes == 2]
+    ri = int(rng.choice(wide))
+    road = town.roads[ri]
+    direction, lane = int(rng.choice([1, -1])), int(rng.integers(2))
+    speed = float(rng.uniform(4.0, 10.0))
+    length = speed * duration
+    s_start = float(rng.uniform(road.start + 40.0, road.end - 40.0 - length))
+    if direction < 0:
+        s_start += length
+    ego = EgoPath(tuple(_lane_xy(road, s_start, direction, lane)), road.heading(direction), speed)
+    s_mid = s_start + direction * length / 2
+
+    out = AgentList(rng)
+    out.add("car", ego.start, ego.yaw, ego.speed, "vehicle.moving", np.array(EGO_LWH) + [2.0, 0.6, 0.0])
+    seg = _segment_at(town, ri, s_mid)
+    _works(out, road, seg, s_mid + direction * float(rng.uniform(4.0, 14.0)), -direction)
+    # A truck pulling a trailer, oncoming in the inner lane, passing the ego mid-scene.
+    convoy_speed = float(rng.uniform(5.0, 9.0))
+    s_next = s_mid + direction * convoy_speed * duration / 2 + float(rng.uniform(-10, 10))
+    previous = 0.0
+    for name, gap in (("truck", 0.0), ("trailer", 0.6)):
+        lwh = out.size(name)
+        s_next += direction * (previous / 2 + gap + lwh[0] / 2)
+        out.add(name, _lane_xy(road, s_next, -direction, 0), road.heading(-direction), convoy_speed, "vehicle.moving", lwh)
+        previous = lwh[0]
+    # A bus in the ego's other lane, a little ahead, at about the ego's speed.
+    s_bus = s_start + direction * float(rng.uniform(10.0, 22.0))
+    out.add("bus", _lane_xy(road, s_bus, direction, 1 - lane), ego.yaw, speed * float(rng.uniform(0.85, 1.1)), "vehicle.moving")
+    # A cyclist riding on the walkway, parked cycles by the kerb, people on both walkways.
+    side = int(rng.choice([1, -1]))
+    across = np.sign(road.lane_offset(side, 1)) * (road.half_width + 0.6)
+    ride = int(rng.choice([1, -1]))
+    out.add("bicycle", road.point(s_mid - ride * float(rng.uniform(0, 10)), across), road.heading(ride), float(rng.uniform(3.0, 4.5)),
+            "cycle.with_rider", out.size("bicycle", h=1.7))
+    for side in (1, -1):
+        _parked_cycle(out, road, s_mid + float(rng.uniform(-12, 12)), side, "bicycle" if side > 0 else "motorcycle")
+    _parked_cycle(out, road, s_mid + float(rng.uniform(-20, 20)), int(rng.choice([1, -1])), "bicycle")
+    for side in (1, -1):
+        across = np.sign(road.lane_offset(side, 1)) * (road.half_width + WALKWAY_WIDTH / 2)
+        for _ in range(2):
+            xy = road.point(s_mid + float(rng.uniform(-15, 15)), across + float(rng.uniform(-1, 1)))
+            speed_p = float(rng.choice([0.0, 1.2]))
+            out.add("pedestrian", xy, road.heading(int(rng.choice([1, -1]))), speed_p, moving_attribute("pedestrian", speed_p, False))
+
+    for rect, axis in town.crossings:  # pedestrians on some crossings, walking across the road
+        if rng.random() < 0.3 * density:
+            x0, y0, x1, y1 = rect
+            sign = float(rng.choice([1.0, -1.0]))
+            yaw = (math.pi / 2 if axis == 0 else 0.0) + (0.0 if sign > 0 else math.pi)
+            out.add("pedestrian", (float(rng.uniform(x0 + 0.5, x1 - 0.5)), float(rng.uniform(y0 + 0.5, y1 - 0.5))), yaw,
+                    float(rng.uniform(0.9, 1.5)), "pedestrian.moving")
+    for rect in town.walkways:
+        length_m = max(rect[2] - rect[0], rect[3] - rect[1])
+        _walkway_people(out, rect, int(rng.poisson(length_m / 30.0 * density)))
+    for x, y, yaw in town.slots:
+        if rng.random() < 0.55 * density:
+            name = str(rng.choice(["car"] * 10 + ["truck", "trailer"]))
+            lwh = out.size(name)
+            if name != "trailer" and lwh[0] < 5.4:
+                out.add(name, (x, y), yaw + float(rng.choice([0.0, math.pi])), 0.0, "vehicle.parked", lwh)
+    for si, other in enumerate(town.segments):
+        other_road = town.roads[other.road]
+        for d in (1, -1):
+            for k in range(other_road.lanes):
+                if other.road == ri and (d == -direction) and (k == 0 or other == seg):
+                    continue  # the convoy's lane and the road works' segment
+                _lane_traffic(out, other_road, other, d, k, density)
+
+    fine = np.arange(0.0, duration + 1e-9, 0.1)  # collisions are checked every 0.1 s, not only at key frames
+    agents = out.freeze()
+    ego_xy = np.array([ego.pose(t)[:2] for t in fine])  # t 2
+    dist = np.linalg.norm(agents.xy_at(fine) - ego_xy[:, None], axis=-1).min(axis=0)
+    near = dist < NEAR
+    near[0] = True
+    agents = resolve_collisions(agents.subset(near), fine)
+    return SceneSpec(ego, agents.subset(np.arange(len(agents)) > 0), duration)  # row 0 was the ego
