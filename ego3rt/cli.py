@@ -21,6 +21,7 @@ from ego3rt.errors import UserError
 COMMANDS = {
     "config": "ego3rt.commands.config",
     "index": "ego3rt.commands.index",
+    "train": "ego3rt.commands.train",
     "eval": "ego3rt.commands.eval",
     "predict": "ego3rt.commands.predict",
 }

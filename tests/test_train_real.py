@@ -1,0 +1,66 @@
+"""The training loop on the real model, data, losses and evaluation (tiny shapes, the hand-made world)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from ego3rt.cli import main
+from ego3rt.config import load_run_config
+from ego3rt.train.checkpoint import load_checkpoint
+from ego3rt.train.logging import read_log
+from ego3rt.train.loop import seed_everything, train
+from tests.test_data_world import OVERRIDES, make_world
+
+# Smaller than the tiny preset: 16 x 16 BEV, 64 x 112 images, 3 cameras.
+SMALL = [*OVERRIDES, "data.resize_hw=[64, 112]", "grid.det_resolution=2.0", "grid.seg_resolution=1.0",
+         "train.workers=0", "train.progress=false", "train.log_every=1", "train.warmup_steps=2", "train.lr=1e-3",
+         "train.min_lr=1e-4"]
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_world(tmp_path_factory.mktemp("handmade"))
+
+
+def test_train_command_writes_checkpoint_and_log(world: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "run"
+    args = ["train", "--config", "tiny", "--data", str(world), "--out", str(out),
+            *sum((["--set", item] for item in SMALL[len(OVERRIDES):] + OVERRIDES), []), "--set", "train.max_steps=2",
+            "--set", "train.eval_every=0"]
+    assert main(args) == 0
+    assert "checkpoint:" in capsys.readouterr().out
+    cfg, state = load_checkpoint(out)
+    assert state["step"] == 2 and cfg.train.max_steps == 2 and cfg.data.dataroot == str(world)
+    records = [r for r in read_log(out / "log.jsonl") if r["kind"] == "train"]
+    assert [r["step"] for r in records] == [1, 2]
+    assert {"det.car.heatmap", "det.car.box", "loss", "lr", "samples_per_s"} <= set(records[0])
+    from ego3rt.eval.model_io import load_trained_model  # what `ego3rt eval` does with it
+
+    model, _, _ = load_trained_model(out, str(world), torch.device("cpu"))
+    assert not model.training
+    assert main([*args, "--resume", "--set", "train.lr=5e-4"]) == 2  # config differs from the checkpoint
+    assert "train.lr: 0.0005 here, 0.001 in the checkpoint" in capsys.readouterr().err
+
+
+def test_seg_frozen_trains_the_segmentation_head_only(world: Path, tmp_path: Path) -> None:
+    cfg = load_run_config("tiny", [*SMALL, f"data.dataroot={world}", "model.seg_head=true", "train.mode=seg_frozen",
+                                   "train.max_steps=2", "train.eval_every=0"])
+    trained = load_checkpoint(train(cfg, tmp_path))[1]["model"]
+    from ego3rt.model import build_model
+
+    seed_everything(cfg.train.seed)  # the loop builds the model right after this seeding
+    initial = build_model(cfg).state_dict()
+    changed = {k for k in initial if not torch.equal(initial[k], trained[k])}
+    assert changed and all(k.startswith("seg_head.") for k in changed)  # BatchNorm statistics too
+    assert any(k.endswith("weight") for k in changed)
+
+
+def test_mode_without_its_head_is_refused(world: Path, tmp_path: Path) -> None:
+    from ego3rt.errors import UserError
+
+    cfg = load_run_config("tiny", [*SMALL, f"data.dataroot={world}", "train.mode=joint", "train.max_steps=1"])
+    with pytest.raises(UserError, match="train.mode 'joint': needs a segmentation head"):
+        train(cfg, tmp_path)
