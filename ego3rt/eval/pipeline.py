@@ -113,3 +113,17 @@ def score(metrics: dict[str, float]) -> float:
         if isinstance(value, (int, float)) and math.isfinite(value):
             return float(value)
     return -math.inf
+
+
+def evaluate_for_training(model: nn.Module, cfg: Any, info: Any, run_dir: str | Path, step: int) -> dict[str, float] | None:
+    """:attr:`ego3rt.train.parts.TrainParts.evaluate`: full evaluation on ``data.val_split``.
+
+    Writes ``RUN/eval/step_<step>/{results,metrics}.json``; returns :func:`headline` scalars on
+    rank 0 (use :func:`score` to keep the best checkpoint), None elsewhere.
+    """
+    from ego3rt.eval.model_io import decoder_for
+
+    out_dir = Path(run_dir) / "eval" / f"step_{step:08d}"
+    decode = decoder_for(cfg) if cfg.model.det_head else None
+    metrics = evaluate_model(model, cfg, cfg.data.val_split, out_dir, info.device, decode, info, extra={"step": step})
+    return headline(metrics) if metrics is not None else None
