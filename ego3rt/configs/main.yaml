@@ -1,0 +1,16 @@
+# The paper's main detection model (official main config): 1600x900 -> 1500x900 padded to 1504x928,
+# ResNet-101 caffe-style with DCNv2 in stages 3-4, 80 x 256 eyes, 160 x 160 BEV, FFN 1024, 8 BEV blocks.
+grid:
+  half_extent: 48.0
+  det_resolution: 0.6     # 160 x 160
+  seg_resolution: 0.2     # 480 x 480
+model:
+  embed_dim: 256
+  backbone: {name: resnet101, dcn_stages: [3, 4], caffe_stride: true, frozen_stages: 1, norm_eval: true}
+  image_encoder: {num_layers: 6, heads: 8, points: 3, ffn_dim: 1024, dropout: 0.1}
+  eyes: {layout: polar, rings: 80, rays: 256, height: 0.8}
+  decoder: {num_layers: 6, mvaa_heads: 8, mvaa_points: 3, ffn_dim: 1024, polar_attention: true}
+  bev_encoder: {num_blocks: 8}
+  det_head: true
+  attr_head: false
+  seg_head: false

@@ -1,0 +1,29 @@
+"""Parameter count of the main preset: golden numbers, two of them checked by hand."""
+
+from __future__ import annotations
+
+from ego3rt.config import load_run_config
+from ego3rt.model import build_model
+from ego3rt.model.summary import format_counts, parameter_counts
+
+MAIN_GOLDEN = {
+    "backbone": 44_304_894,          # torchvision ResNet-101 without fc (42.50 M) + DCNv2 offset convs
+    "scale projections": 919_808,
+    "image encoder": 4_282_128,
+    "level embedding": 768,
+    "eye embeddings": 10_485_760,    # 80 * 256 eyes * (256 content + 256 position)
+    "back tracing decoder": 8_138_240,
+    "BEV encoder": 563_200,          # 8 bottlenecks of 256 -> 64 -> 64 -> 256
+    "detection head": 1_519_686,
+    "segmentation head": 0,
+    "total": 70_214_484,
+}
+
+
+def test_main_preset_parameter_count_is_stable() -> None:
+    counts = parameter_counts(build_model(load_run_config("main")))
+    print("\n" + format_counts(counts))
+    assert counts == MAIN_GOLDEN
+    assert MAIN_GOLDEN["eye embeddings"] == 80 * 256 * 512
+    bottleneck = 256 * 64 + 64 * 64 * 9 + 64 * 256 + 2 * (64 + 64 + 256)  # convs + BN affine
+    assert MAIN_GOLDEN["BEV encoder"] == 8 * bottleneck
