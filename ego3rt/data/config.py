@@ -34,8 +34,9 @@ class DataConfig:
     pad_divisor: int = 32
     # "caffe": BGR, minus mean, std 1 (the authors' ResNet); "imagenet": RGB in [0, 1], ImageNet mean/std.
     normalization: Literal["caffe", "imagenet"] = "caffe"
-    # Photometric distortion in training (mmdet's PhotoMetricDistortion: brightness +-32/255,
-    # contrast and saturation in [0.5, 1.5], hue +-18 deg); never touches the geometry.
+    # Photometric distortion in training, torchvision ColorJitter factors: brightness in
+    # [1 - b, 1 + b] (mmdet adds +-32 of 255 instead), contrast and saturation in [0.5, 1.5],
+    # hue +-18 deg as mmdet's PhotoMetricDistortion; never touches the geometry.
     photometric: bool = True
     brightness: float = 32.0 / 255.0
     contrast: float = 0.5
