@@ -139,3 +139,51 @@ def test_attributes_from_logits_respect_the_class():
     labels = torch.tensor([CLASS_INDEX["pedestrian"], CLASS_INDEX["truck"], CLASS_INDEX["traffic_cone"]])
     assert attributes_from_logits(logits, labels).tolist() == [ATTRIBUTE_INDEX["pedestrian.moving"],
                                                                ATTRIBUTE_INDEX["vehicle.stopped"], -1]
+
+
+def test_targets_then_decode_give_the_ground_truth_back():
+    """build_targets -> heads that are 'certain' exactly at the target peaks -> decode_detections = GT."""
+    from ego3rt.train.loss_config import LossConfig
+    from ego3rt.train.targets import build_targets
+
+    names = ("car", "truck", "construction_vehicle", "bus", "trailer", "pedestrian", "motorcycle", "bicycle",
+             "barrier", "traffic_cone")
+    g = torch.Generator().manual_seed(5)
+    boxes = torch.zeros(len(names), 9)
+    boxes[:, 0] = torch.arange(len(names)) * 1.1 - 5.0  # distinct cells, one box of every class
+    boxes[:, 1] = torch.where(torch.arange(len(names)) % 2 == 0, 1.0, -1.0) * (torch.rand(len(names), generator=g) * 5 + 0.5)
+    boxes[:, 2:6] = torch.rand(len(names), 4, generator=g) + 0.5
+    boxes[:, 6] = torch.rand(len(names), generator=g) * 6 - 3
+    boxes[:, 7:9] = torch.rand(len(names), 2, generator=g)
+    labels = torch.tensor([CLASS_INDEX[n] for n in names])
+    targets = build_targets([boxes], [labels], GRID, LossConfig())
+    h, w = GRID.shape
+    det = []
+    for group, target in zip(TASK_GROUPS, targets):
+        n = int(target.mask[0].sum())
+        index = target.index[0, :n]
+        head = box_coder.paint_code(torch.stack([index % w, index // w], -1), target.code[0, :n], GRID)
+        head["heatmap"] = torch.where(target.heatmap == 1, 4.0, LOW)  # sigmoid(4) = 0.982 at every peak
+        det.append(head)
+    got = decode_detections(det, GRID, DecodeConfig(nms_distance="metres"))[0]
+    assert len(got.labels) == len(names)
+    order = torch.argsort(got.labels)
+    expected = torch.argsort(labels)
+    torch.testing.assert_close(got.boxes[order], boxes[expected], atol=1e-5, rtol=1e-5)
+    assert got.labels[order].tolist() == labels[expected].tolist()
+
+
+def test_attribute_validity_and_defaults_agree_with_the_devkit():
+    from nuscenes.eval.detection.utils import detection_name_to_rel_attributes
+
+    from ego3rt.classes import ATTRIBUTES, DETECTION_CLASSES
+    from ego3rt.train.attributes import valid_attributes
+
+    table = valid_attributes()
+    labels = torch.arange(len(DETECTION_CLASSES))
+    defaults = torch.stack([default_attributes(labels, torch.full((len(labels), 2), v)) for v in (0.0, 5.0)])
+    for c, name in enumerate(DETECTION_CLASSES):
+        relevant = detection_name_to_rel_attributes(name)
+        assert [a for a, ok in zip(ATTRIBUTES, table[c].tolist()) if ok] == relevant, name
+        for attr in defaults[:, c].tolist():
+            assert (ATTRIBUTES[attr] in relevant) if attr >= 0 else not relevant, name

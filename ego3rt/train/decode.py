@@ -45,7 +45,8 @@ def circle_nms(xy: Tensor, scores: Tensor, radius: float, squared: bool = True, 
         raise ValueError(f"xy, scores: expected (K, 2) and (K,), got {tuple(xy.shape)}, {tuple(scores.shape)}")
     order = torch.argsort(scores, descending=True, stable=True)
     centres = xy[order].double()
-    distance2 = ((centres[:, None, :] - centres[None, :, :]) ** 2).sum(-1)  # k k
+    x, y = centres[:, 0], centres[:, 1]
+    distance2 = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2  # k k
     close = (distance2 <= (radius if squared else radius**2)).cpu().numpy()
     alive = np.ones(len(order), dtype=bool)
     kept = []

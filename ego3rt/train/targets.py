@@ -67,10 +67,12 @@ def draw_heatmap(classes: Tensor, cells: Tensor, radius: Tensor, num_classes: in
     h, w = shape
     device = cells.device
     sigma = (2 * radius + 1).float() / 6  # m
-    dx = torch.arange(w, device=device)[None, :] - cells[:, :1]  # m w
-    dy = torch.arange(h, device=device)[None, :] - cells[:, 1:]  # m h
-    gx = torch.exp(-(dx.float() ** 2) / (2 * sigma[:, None] ** 2)) * (dx.abs() <= radius[:, None])  # m w
-    gy = torch.exp(-(dy.float() ** 2) / (2 * sigma[:, None] ** 2)) * (dy.abs() <= radius[:, None])  # m h
+    r = radius[:, None]
+    # offsets clamped just outside the window first: exp() of huge negatives gives slow subnormals
+    dx = (torch.arange(w, device=device)[None, :] - cells[:, :1]).clamp(-r - 1, r + 1)  # m w
+    dy = (torch.arange(h, device=device)[None, :] - cells[:, 1:]).clamp(-r - 1, r + 1)  # m h
+    gx = torch.exp(-(dx.float() ** 2) / (2 * sigma[:, None] ** 2)) * (dx.abs() <= r)  # m w
+    gy = torch.exp(-(dy.float() ** 2) / (2 * sigma[:, None] ** 2)) * (dy.abs() <= r)  # m h
     gaussians = gy[:, :, None] * gx[:, None, :]  # m h w
     heat = torch.zeros(num_classes, h, w, device=device)
     for c in range(num_classes):
