@@ -20,6 +20,7 @@ from ego3rt.errors import UserError
 # Subcommand name -> module. Keep in the order a user meets them.
 COMMANDS = {
     "config": "ego3rt.commands.config",
+    "synth": "ego3rt.commands.synth",
     "index": "ego3rt.commands.index",
     "train": "ego3rt.commands.train",
     "eval": "ego3rt.commands.eval",

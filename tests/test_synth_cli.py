@@ -1,0 +1,98 @@
+"""``ego3rt synth``: bad input gives a one-line error naming the argument, exit 2, nothing written."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ego3rt.cli import main
+
+SMALL = ["--preset", "tiny", "--scenes", "1", "--samples-per-scene", "2", "--image-size", "48", "27"]
+
+
+def _run(capsys, *argv: str) -> tuple[int, str]:
+    code = main(["synth", *argv])
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+def _leftovers(parent: Path) -> list[str]:
+    return sorted(p.name for p in parent.iterdir())
+
+
+@pytest.mark.parametrize(
+    "argv, named",
+    [
+        (["--scenes", "0"], "--scenes"),
+        (["--samples-per-scene", "-3"], "--samples-per-scene"),
+        (["--image-size", "0", "90"], "--image-size"),
+        (["--preset", "nonexistent"], "preset"),
+        (["--set", "blocks=[1, 1]"], "blocks"),
+    ],
+)
+def test_bad_counts_and_sizes(tmp_path, capsys, argv, named):
+    code, err = _run(capsys, "--out", str(tmp_path / "w"), *argv)
+    assert code == 2 and named in err and len(err.splitlines()) == 1
+    assert _leftovers(tmp_path) == []
+
+
+def _rig(rig_file: Path, tmp_path: Path, edit) -> Path:
+    data = json.loads(rig_file.read_text())
+    edit(data)
+    path = tmp_path / "rig.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize(
+    "edit, named",
+    [
+        (lambda d: d["cameras"]["CAM_FRONT"].pop("camera_intrinsic"), "camera_intrinsic"),
+        (lambda d: d["cameras"]["CAM_BACK"].__setitem__("rotation", [1.0, 0.5, 0.0, 0.0]), "unit quaternion"),
+        (lambda d: d.pop("LIDAR_TOP"), "LIDAR_TOP"),
+    ],
+)
+def test_malformed_rig(tmp_path, capsys, rig_file, edit, named):
+    rig = _rig(rig_file, tmp_path, edit)
+    code, err = _run(capsys, "--out", str(tmp_path / "w"), "--rig", str(rig), *SMALL)
+    assert code == 2 and err.startswith("error: --rig") and named in err and len(err.splitlines()) == 1
+    assert _leftovers(tmp_path) == ["rig.json"]
+
+
+def test_unreadable_rig(tmp_path, capsys):
+    code, err = _run(capsys, "--out", str(tmp_path / "w"), "--rig", str(tmp_path / "missing.json"), *SMALL)
+    assert code == 2 and "--rig" in err and "missing.json" in err
+
+
+def test_non_empty_out_is_kept_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "w"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    code, err = _run(capsys, "--out", str(out), *SMALL)
+    assert code == 2 and "--out" in err and "--overwrite" in err
+    assert _leftovers(out) == ["keep.txt"] and _leftovers(tmp_path) == ["w"]
+    code, _ = _run(capsys, "--out", str(out), *SMALL, "--overwrite", "--preview")
+    assert code == 0
+    assert {"v1.0-synth", "samples", "maps", "preview.png"} <= set(_leftovers(out)) and "keep.txt" not in _leftovers(out)
+    assert _leftovers(tmp_path) == ["w"]  # no temporary folders left behind
+
+
+def test_interrupted_run_leaves_nothing(tmp_path, monkeypatch):
+    import importlib
+
+    from ego3rt.synth.config import load_synth_config
+
+    gen = importlib.import_module("ego3rt.synth.generate")  # the module (the package exports the function)
+
+    calls = []
+
+    def failing_lidar(*args, **kwargs):
+        calls.append(1)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(gen, "scan", failing_lidar)
+    with pytest.raises(KeyboardInterrupt):
+        gen.generate(tmp_path / "w", load_synth_config("tiny", ["scenes=1", "val_scenes=0", "samples_per_scene=2", "image_size=[32, 18]"]))
+    assert calls and _leftovers(tmp_path) == []
