@@ -25,6 +25,7 @@ COMMANDS = {
     "train": "ego3rt.commands.train",
     "eval": "ego3rt.commands.eval",
     "predict": "ego3rt.commands.predict",
+    "visualize": "ego3rt.commands.visualize",
 }
 
 

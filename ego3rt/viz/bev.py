@@ -25,7 +25,7 @@ from torch import Tensor
 from ego3rt.classes import DETECTION_CLASSES, MAP_CLASSES
 from ego3rt.geometry.boxes import box_corners
 from ego3rt.geometry.grid import BevGrid
-from ego3rt.viz.style import EGO_COLOUR, GT_COLOUR, MAP_COLOURS, class_colour, composite_map, new_figure, save_figure
+from ego3rt.viz.style import EGO_COLOUR, GT_COLOUR, MAP_COLOURS, class_colour, composite_map, new_figure, save_figure, house_style
 
 FOOTPRINT = [0, 1, 5, 4]  # top-face corners in devkit order: front-left, front-right, back-right, back-left
 EGO_SIZE = (4.08, 1.73)  # length, width (m) of the nuScenes Renault Zoe, for the ego marker
@@ -39,7 +39,7 @@ def setup_bev_axes(ax: Axes, grid: BevGrid, title: str | None = None) -> None:
     ax.set_xlabel("y (m), +y = left  <-")
     ax.set_ylabel("x (m), +x = forward  ^")
     if title:
-        ax.set_title(title)
+        ax.set_title(title, fontsize=9)
 
 
 def draw_bev_image(ax: Axes, image: np.ndarray, grid: BevGrid, **imshow_kwargs) -> None:
@@ -118,6 +118,7 @@ def bev_legend(ax: Axes, labels: list[int], with_gt: bool, with_map: bool) -> No
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
 
 
+@house_style
 def render_bev(path: str | Path, grid: BevGrid, *, map_probabilities: Tensor | None = None, map_grid: BevGrid | None = None,
                boxes: Tensor | None = None, labels: Tensor | None = None, gt_boxes: Tensor | None = None,
                gt_labels: Tensor | None = None, title: str = "BEV", map_threshold: float | None = None,

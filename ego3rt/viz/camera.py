@@ -19,7 +19,7 @@ from torch import Tensor
 from ego3rt.geometry.boxes import box_corners
 from ego3rt.geometry.camera_rig import CameraRig
 from ego3rt.geometry.transforms import rigid_inverse, transform_points
-from ego3rt.viz.style import GT_COLOUR, class_colour, new_figure, save_figure
+from ego3rt.viz.style import GT_COLOUR, class_colour, new_figure, save_figure, house_style
 
 # The 12 edges between corners in devkit order: front face 0-3, back face 4-7, then the four sides.
 BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
@@ -90,8 +90,13 @@ def draw_camera_boxes(ax: Axes, boxes: Tensor, labels: Tensor | None, intrinsics
 def draw_camera(ax: Axes, image: np.ndarray | None, image_size: tuple[int, int], intrinsics: Tensor, ego_from_cam: Tensor,
                 boxes: Tensor | None = None, labels: Tensor | None = None, gt_boxes: Tensor | None = None,
                 title: str | None = None) -> None:
-    """One camera: the image (H, W, 3) in [0, 1] (or None: grey) with boxes clipped to the picture."""
+    """One camera: the image (H, W, 3) in [0, 1] (or None: grey) with boxes clipped to the picture.
+
+    image_size (H, W): the part of the image shown (e.g. without its padding), from the top left.
+    """
     h, w = image_size
+    if image is not None:
+        image = image[:h, :w]
     ax.imshow(np.full((h, w, 3), 0.5) if image is None else np.clip(image, 0, 1), extent=(0, w, h, 0),
               interpolation="bilinear")
     cam_from_ego = rigid_inverse(ego_from_cam.detach().cpu().double())
@@ -116,12 +121,15 @@ def camera_layout(names: list[str]) -> list[list[int | None]]:
     return [[i if i < len(names) else None for i in range(r * cols, (r + 1) * cols)] for r in range(math.ceil(len(names) / cols))]
 
 
+@house_style
 def render_cameras(path: str | Path, cameras: CameraRig, sample: int, *, images: Tensor | None = None,
                    names: list[str] | None = None, boxes: Tensor | None = None, labels: Tensor | None = None,
-                   gt_boxes: Tensor | None = None, tile_width_px: int = 480) -> Path:
+                   gt_boxes: Tensor | None = None, tile_width_px: int = 480,
+                   content_hw: tuple[int, int] | None = None) -> Path:
     """Write every valid camera of batch element ``sample`` with projected boxes.
 
-    images: (N, 3, H, W) in [0, 1] (already un-normalised) or None; boxes / gt_boxes (K, 9) in the BEV frame.
+    images: (N, 3, H, W) in [0, 1] (already un-normalised) or None; boxes / gt_boxes (K, 9) in the BEV frame;
+    content_hw: the (H, W) to show from the top left (default: the rig's whole, possibly padded, image).
     """
     n = cameras.num_cameras
     names = list(names) if names is not None else [f"camera {i}" for i in range(n)]
@@ -130,7 +138,7 @@ def render_cameras(path: str | Path, cameras: CameraRig, sample: int, *, images:
     valid = cameras.valid[sample].tolist()
     layout = camera_layout([nm for nm, ok in zip(names, valid) if ok])
     index = [i for i, ok in enumerate(valid) if ok]
-    h, w = cameras.image_size
+    h, w = content_hw or cameras.image_size
     tile_h = round(tile_width_px * h / w)
     rows, cols = len(layout), max(len(r) for r in layout)
     figure = new_figure(cols * tile_width_px, rows * (tile_h + 24))

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 
 from ego3rt.classes import DETECTION_CLASSES
 from ego3rt.errors import UserError
-from ego3rt.viz.style import new_figure, save_figure
+from ego3rt.viz.style import new_figure, save_figure, house_style
 
 BOOKKEEPING = ("kind", "step", "epoch", "lr", "samples_per_s", "grad_norm")
 # Evaluation metrics worth a curve (matched on the last dotted part of the flattened key).
@@ -51,6 +51,7 @@ def split_log(records: list[dict[str, Any]]) -> tuple[dict[str, list[tuple[int, 
     return train, evaluation
 
 
+@house_style
 def render_training_curves(path: str | Path, records: list[dict[str, Any]], title: str = "training",
                            size_px: tuple[int, int] = (1200, 800)) -> Path:
     """Write losses (log scale), learning rate, throughput and evaluation metrics against the step."""
@@ -150,6 +151,7 @@ def draw_pr_curves(figure: Figure, metrics: Any, md_list: Any) -> list[Axes]:
     return axes
 
 
+@house_style
 def render_pr_curves(path: str | Path, eval_dir: str | Path, size_px: tuple[int, int] = (1500, 640)) -> Path:
     """Write the devkit's per-class precision-recall curves of the evaluation in ``eval_dir``."""
     metrics, md_list = load_metric_data(eval_dir)

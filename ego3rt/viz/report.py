@@ -134,17 +134,19 @@ def write_report(run_dir: str | Path, metrics: dict[str, Any], pictures: list[Pa
     return md_path, html_path
 
 
-def run_pictures(run_dir: str | Path, eval_dir: str | Path | None = None) -> list[Path]:
-    """Write the run-level pictures that exist data for: ``curves.png`` from ``log.jsonl`` and
-    ``pr_curves.png`` from the devkit's metric details in ``eval_dir``. returns their paths."""
+def run_pictures(run_dir: str | Path, eval_dir: str | Path | None = None, out_dir: str | Path | None = None) -> list[Path]:
+    """Write the run-level pictures there is data for into ``out_dir`` (default ``run_dir/pictures``):
+    ``curves.png`` from ``run_dir/log.jsonl`` and ``pr_curves.png`` from the devkit's metric details
+    in ``eval_dir``. returns their paths."""
     from ego3rt.train.logging import LOG_NAME, read_log
     from ego3rt.viz.curves import render_pr_curves, render_training_curves
 
     run_dir = Path(run_dir)
+    folder = Path(out_dir) if out_dir is not None else run_dir / "pictures"
     out: list[Path] = []
     log = run_dir / LOG_NAME
     if log.is_file() and read_log(log):
-        out.append(render_training_curves(run_dir / "pictures" / "curves.png", read_log(log), title=run_dir.name))
+        out.append(render_training_curves(folder / "curves.png", read_log(log), title=run_dir.name))
     if eval_dir is not None and (Path(eval_dir) / "metrics_details.json").is_file():
-        out.append(render_pr_curves(run_dir / "pictures" / "pr_curves.png", eval_dir))
+        out.append(render_pr_curves(folder / "pr_curves.png", eval_dir))
     return out

@@ -2,7 +2,9 @@
 
 Two colourings of the C-dimensional eye features:
 
-- channel mean: one number per eye, shown with a colour map;
+- channel mean: one number per eye, shown with a colour map (for features whose channel mean is ~0
+  everywhere, e.g. straight out of a LayerNorm, the mean of their absolute values, and the
+  title says so);
 - PCA: the first three principal components of the features (over all eyes of the sample),
   each min-max scaled to [0, 1] and shown as RGB. The BEV panel projects the resampled
   features on the same components, so both panels share one colour scale.
@@ -24,7 +26,7 @@ from torch import Tensor
 
 from ego3rt.geometry.grid import BevGrid, PolarGrid, polar_to_bev
 from ego3rt.viz.bev import draw_bev_boxes, draw_bev_image, draw_ego
-from ego3rt.viz.style import new_figure, save_figure
+from ego3rt.viz.style import new_figure, save_figure, house_style
 
 
 def channel_mean(features: Tensor) -> Tensor:
@@ -75,23 +77,37 @@ def draw_polar_image(ax: Axes, image: np.ndarray, polar_grid: PolarGrid, title: 
     ax.set_title(title, fontsize=9)
 
 
-def render_representation(path: str | Path, polar: Tensor, polar_grid: PolarGrid, bev_grid: BevGrid, *,
-                          gt_boxes: Tensor | None = None, pca: bool = True, size_px: tuple[int, int] | None = None) -> Path:
-    """Write the eyes of one sample: channel mean (and PCA colouring), polar and resampled to BEV.
+@house_style
+def render_representation(path: str | Path, polar: Tensor, polar_grid: PolarGrid | None, bev_grid: BevGrid, *,
+                          gt_boxes: Tensor | None = None, pca: bool = True, size_px: tuple[int, int] | None = None,
+                          bev: Tensor | None = None) -> Path:
+    """Write the eyes of one sample: channel mean (and PCA colouring), on their grid and resampled to BEV.
 
     polar: (C, R, S) eye features of one sample; gt_boxes: (K, 9) in the BEV frame.
+    bev: (C, H, W) the features on ``bev_grid`` (default: :func:`polar_to_bev` of ``polar``); pass the
+    model's own resampling for eyes that are not on a polar grid (``polar_grid=None``).
     """
-    if polar.ndim != 3 or tuple(polar.shape[1:]) != polar_grid.shape:
-        raise ValueError(f"polar: expected (C, {polar_grid.rings}, {polar_grid.rays}), got {tuple(polar.shape)}")
+    if polar.ndim != 3 or (polar_grid is not None and tuple(polar.shape[1:]) != polar_grid.shape):
+        expected = "(C, R, S)" if polar_grid is None else f"(C, {polar_grid.rings}, {polar_grid.rays})"
+        raise ValueError(f"polar: expected {expected}, got {tuple(polar.shape)}")
     polar = polar.detach().float().cpu()
-    bev = polar_to_bev(polar[None], polar_grid, bev_grid)[0]  # c h w
-    outside = bev_grid.cell_centres().norm(dim=-1) > polar_grid.rho_max  # h w: beyond the last ring
+    if bev is None:
+        if polar_grid is None:
+            raise ValueError("bev: required when polar_grid is None")
+        bev = polar_to_bev(polar[None], polar_grid, bev_grid)[0]  # c h w
+    bev = bev.detach().float().cpu()
+    if tuple(bev.shape) != (polar.shape[0], *bev_grid.shape):
+        raise ValueError(f"bev: expected ({polar.shape[0]}, {bev_grid.shape[0]}, {bev_grid.shape[1]}), got {tuple(bev.shape)}")
+    reach = polar_grid.rho_max if polar_grid is not None else float("inf")
+    outside = bev_grid.cell_centres().norm(dim=-1) > reach  # h w: beyond the last ring
     rows = 2 if pca else 1
     figure = new_figure(*(size_px or (1100, 480 * rows)))
 
-    mean_polar, mean_bev = channel_mean(polar), channel_mean(bev)
+    mean_polar, mean_bev, statistic = channel_mean(polar), channel_mean(bev), "channel mean"
+    if float(mean_polar.std()) <= 1e-4 * float(polar.std()):  # layer-normalised features: the mean is ~0 everywhere
+        mean_polar, mean_bev, statistic = channel_mean(polar.abs()), channel_mean(bev.abs()), "channel mean of |feature|"
     lo, hi = float(mean_polar.min()), float(mean_polar.max())
-    panels = [(mean_polar.numpy(), np.ma.masked_array(mean_bev.numpy(), outside.numpy()), "channel mean",
+    panels = [(mean_polar.numpy(), np.ma.masked_array(mean_bev.numpy(), outside.numpy()), statistic,
                dict(cmap="viridis", vmin=lo, vmax=hi))]
     if pca:
         mean, basis = pca_basis(polar)
@@ -103,7 +119,13 @@ def render_representation(path: str | Path, polar: Tensor, polar_grid: PolarGrid
     for r, (image_polar, image_bev, name, kwargs) in enumerate(panels):
         top = 1 - r / rows
         ax_polar = figure.add_axes((0.07, top - 0.86 / rows, 0.45, 0.76 / rows))
-        draw_polar_image(ax_polar, image_polar, polar_grid, f"eyes on the polar grid: {name}", **kwargs)
+        if polar_grid is not None:
+            draw_polar_image(ax_polar, image_polar, polar_grid, f"eyes on the polar grid: {name}", **kwargs)
+        else:
+            ax_polar.imshow(image_polar, origin="lower", aspect="auto", interpolation="nearest", **kwargs)
+            ax_polar.set_xlabel("eye grid axis 2 (column)")
+            ax_polar.set_ylabel("eye grid axis 1 (row)")
+            ax_polar.set_title(f"eyes on their grid: {name}", fontsize=9)
         ax_bev = figure.add_axes((0.60, top - 0.86 / rows, 0.36, 0.76 / rows))
         draw_bev_image(ax_bev, image_bev, bev_grid, **kwargs)
         ax_bev.set_title(f"resampled to BEV: {name}", fontsize=9)

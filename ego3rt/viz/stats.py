@@ -21,7 +21,7 @@ from ego3rt.geometry.grid import BevGrid
 from ego3rt.geometry.nuscenes_poses import global_from_bev
 from ego3rt.geometry.transforms import rigid_inverse, transform_points
 from ego3rt.viz.bev import draw_bev_image, draw_ego
-from ego3rt.viz.style import CLASS_COLOURS, new_figure, save_figure
+from ego3rt.viz.style import CLASS_COLOURS, new_figure, save_figure, house_style
 
 
 def object_locations(nusc: Any, sample_tokens: list[str]) -> tuple[Tensor, Tensor]:
@@ -70,6 +70,7 @@ def class_counts(labels: Tensor) -> dict[str, int]:
     return {name: int(counts[i]) for i, name in enumerate(DETECTION_CLASSES)}
 
 
+@house_style
 def render_stats(path: str | Path, heatmap: Tensor, counts: dict[str, int], grid: BevGrid, title: str = "objects",
                  size_px: tuple[int, int] = (1100, 500)) -> Path:
     """Write the heat map of object centres (log colour, driving view) beside the per-class counts.

@@ -6,8 +6,12 @@ picture saved with :func:`save_figure` is exactly ``width_px x height_px`` pixel
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
+import matplotlib.style
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgb
@@ -34,6 +38,21 @@ assert set(MAP_PAINT_ORDER) == set(MAP_CLASSES)
 
 GT_COLOUR = (0.0, 0.0, 0.0)
 EGO_COLOUR = (0.2, 0.2, 0.2)
+
+
+F = TypeVar("F", bound=Callable)
+
+
+def house_style(render: F) -> F:
+    """Run ``render`` under matplotlib's default style, whatever others changed globally
+    (the devkit's map API switches every later plot to seaborn-whitegrid on import)."""
+
+    @functools.wraps(render)
+    def wrapper(*args, **kwargs):
+        with matplotlib.style.context("default"):
+            return render(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
 
 
 def class_colour(label: int) -> tuple[float, float, float]:
