@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
 from pathlib import Path
@@ -21,17 +22,28 @@ _SPLIT_SUFFIX = {
 
 
 def open_nuscenes(dataroot: str | Path, version: str):
-    """``NuScenes(version, dataroot)`` quietly; UserError naming the folder or table that is missing."""
-    from nuscenes import NuScenes
+    """``NuScenes(version, dataroot)`` quietly; UserError naming the folder or table that is missing.
 
+    The last database opened is kept (loading the real trainval tables takes half a minute), so
+    checking the split, writing the results and scoring them load it once; a changed table file
+    is re-read.
+    """
     tables = Path(dataroot) / version
     if not tables.is_dir():
         raise UserError(f"--data {dataroot}: no folder {version}/ with the nuScenes tables (wrong --data or version?)")
     missing = [name for name in TABLES if not (tables / f"{name}.json").is_file()]
     if missing:
         raise UserError(f"{tables}: missing table {missing[0]}.json ({len(missing)} of {len(TABLES)} missing)")
+    stamp = tuple((tables / f"{name}.json").stat().st_mtime_ns for name in TABLES)
+    return _open_cached(str(Path(dataroot).resolve()), version, stamp)
+
+
+@functools.lru_cache(maxsize=1)
+def _open_cached(dataroot: str, version: str, stamp: tuple[int, ...]):
+    from nuscenes import NuScenes
+
     with contextlib.redirect_stdout(io.StringIO()):
-        return NuScenes(version=version, dataroot=str(dataroot), verbose=False)
+        return NuScenes(version=version, dataroot=dataroot, verbose=False)
 
 
 def guess_version(dataroot: str | Path) -> str:

@@ -37,6 +37,7 @@ def infer_split(
     Returns the writer on rank 0 (its ``results`` stay empty when the model has no detection
     head), None on the other ranks.
     """
+    split_sample_tokens(open_nuscenes(cfg.data.dataroot, cfg.data.version), split)  # a bad split fails before inference
     if loader is None:
         from ego3rt.data import build_loader
 
@@ -82,7 +83,8 @@ def evaluate_model(
     metrics: dict[str, Any] = {"split": split, "version": cfg.data.version, **(extra or {})}
     if writer.results:
         results = complete_and_write(writer, cfg, split, out_dir / "results.json")
-        metrics["detection"] = evaluate_detection(cfg.data.dataroot, cfg.data.version, split, results, out_dir)
+        nusc = open_nuscenes(cfg.data.dataroot, cfg.data.version)
+        metrics["detection"] = evaluate_detection(cfg.data.dataroot, cfg.data.version, split, results, out_dir, nusc=nusc)
     segmentation = meter.compute()
     if segmentation["num_samples"]:
         metrics["segmentation"] = segmentation

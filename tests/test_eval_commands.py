@@ -1,0 +1,82 @@
+"""``ego3rt eval`` / ``ego3rt predict`` end to end on the tiny world, with an untrained tiny checkpoint."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ego3rt.cli import main
+from ego3rt.eval.devkit import open_nuscenes, split_sample_tokens
+from ego3rt.eval.validate import load_results, validate_results
+
+SPLIT = "synth_val"
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tiny_world, tmp_path_factory) -> Path:
+    """A run directory holding an untrained tiny model with both heads (weights are seeded)."""
+    import torch
+
+    from ego3rt.config import load_run_config
+    from ego3rt.model import build_model
+    from ego3rt.train.checkpoint import save_checkpoint
+
+    run = tmp_path_factory.mktemp("run")
+    cfg = load_run_config("tiny", [
+        f"data.dataroot={tiny_world.dataroot}", f"data.version={tiny_world.version}",
+        "data.train_split=synth_train", f"data.val_split={SPLIT}", "data.resize_hw=[56, 100]",
+        "data.cameras=[CAM_FRONT]",
+        f"data.cache_dir={run / 'cache'}", "model.seg_head=true", "train.workers=0",
+    ])
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    save_checkpoint(run, model.state_dict(), {}, cfg, step=0, epoch=0, best=True)
+    return run
+
+
+def test_eval_and_predict_commands(tiny_world, checkpoint, tmp_path, capsys) -> None:
+    data = str(tiny_world.dataroot)
+    out = tmp_path / "eval"
+    assert main(["eval", "--checkpoint", str(checkpoint), "--data", data, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "Detection (nuScenes DetectionEval" in printed and "Map segmentation IoU at threshold 0.5" in printed
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["split"] == SPLIT and metrics["step"] == 0
+    assert 0.0 <= metrics["detection"]["mAP"] <= 1.0 and set(metrics["detection"]["regions"]) == {"non_overlap", "overlap"}
+    seg = metrics["segmentation"]
+    assert seg["threshold"] == 0.5 and set(seg["iou"]) == {"drivable_area", "ped_crossing", "walkway", "carpark_area", "divider"}
+    nusc = open_nuscenes(data, tiny_world.version)
+    tokens = split_sample_tokens(nusc, SPLIT)
+    assert seg["num_samples"] == len(tokens)
+    validate_results(load_results(out / "results.json"), tokens)
+
+    predicted = tmp_path / "predicted.json"
+    assert main(["predict", "--checkpoint", str(checkpoint), "--data", data, "--split", SPLIT, "--out", str(predicted)]) == 0
+    assert f"results: {predicted}" in capsys.readouterr().out
+    assert validate_results(load_results(predicted), tokens) > 0
+    # The same checkpoint gives the same predictions through either command.
+    assert load_results(predicted)["results"] == load_results(out / "results.json")["results"]
+
+    rescored = tmp_path / "rescored"
+    assert main(["eval", "--results", str(predicted), "--data", data, "--split", SPLIT, "--out", str(rescored)]) == 0
+    assert json.loads((rescored / "metrics.json").read_text())["detection"]["NDS"] == pytest.approx(metrics["detection"]["NDS"])
+
+
+def test_eval_command_bad_input_is_one_line(tiny_world, checkpoint, tmp_path, capsys) -> None:
+    data = str(tiny_world.dataroot)
+    results = tmp_path / "results.json"
+    results.write_text(json.dumps({"meta": {"use_camera": True}, "results": {}}))
+    assert main(["eval", "--results", str(results), "--data", data, "--split", SPLIT]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "results miss" in err and err.count("\n") == 1
+    assert main(["eval", "--checkpoint", str(checkpoint), "--data", data, "--split", "v1.0-nope"]) == 2
+    err = capsys.readouterr().err
+    assert "--split v1.0-nope: not a split of" in err and err.count("\n") == 1
+    assert main(["eval", "--checkpoint", str(tmp_path), "--data", data]) == 2
+    assert "not an ego3rt checkpoint" in capsys.readouterr().err
+    assert main(["eval", "--data", data, "--split", SPLIT]) == 2
+    assert "exactly one of --checkpoint" in capsys.readouterr().err
+    assert main(["predict", "--checkpoint", str(checkpoint), "--data", str(tmp_path), "--out", str(tmp_path / "p.json")]) == 2
+    assert "no table folder" in capsys.readouterr().err
