@@ -146,3 +146,48 @@ def test_segmentation_loss_per_class_weights_and_valid_mask():
     assert masked["seg.drivable_area"].item() == pytest.approx(expected.item(), rel=1e-5)
     with pytest.raises(ValueError, match="seg, maps"):
         SegmentationLoss(LossConfig())(seg, maps[:, :4])
+
+
+STEPS, LR = 80, 0.3
+
+
+@pytest.fixture
+def one_thread():
+    """Tiny tensors: intra-op threads only add synchronisation (10x slower on a loaded 2-core machine)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_minimising_the_loss_over_free_head_maps_decodes_to_the_ground_truth(one_thread):
+    """Free per-cell parameters trained by DetectionLoss alone end up saying the GT boxes to the decoder."""
+    from ego3rt.train.decode import decode_detections
+    from ego3rt.train.loss_config import DecodeConfig
+
+    boxes, labels, attributes = sample_batch()
+    boxes = [b.nan_to_num(0.0) for b in boxes]
+    cfg = LossConfig()
+    targets = build_targets(boxes, labels, GRID, cfg, attributes)
+    torch.manual_seed(0)
+    det = [{k: (v.detach() * 0.01).requires_grad_() for k, v in head_maps(2, len(g), attr=True, seed=i).items()}
+           for i, g in enumerate(TASK_GROUPS)]
+    for head in det:
+        head["heatmap"].data.fill_(-2.19)
+    optimiser = torch.optim.Adam([t for head in det for t in head.values()], lr=LR)
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimiser, lambda step: 1 - step / STEPS)  # L1 needs a decaying lr
+    for _ in range(STEPS):
+        optimiser.zero_grad()
+        DetectionLoss(cfg)(det, targets)["det.total"].backward()
+        optimiser.step()
+        schedule.step()
+    decoded = decode_detections([{k: v.detach() for k, v in h.items()} for h in det], GRID, DecodeConfig())
+    for b in range(2):
+        got = decoded[b]
+        assert sorted(got.labels.tolist()) == sorted(labels[b].tolist())
+        for box, label, attr in zip(boxes[b], labels[b], attributes[b]):
+            match = (got.labels == label).nonzero().flatten()
+            assert len(match) == 1
+            torch.testing.assert_close(got.boxes[match[0]], box, atol=0.05, rtol=0.02)
+            if attr >= 0:
+                assert got.attributes[match[0]].item() == attr
