@@ -116,3 +116,12 @@ def test_devkit_global_style_does_not_leak_into_pictures(tmp_path) -> None:
     finally:
         plt.style.use("default")
     assert (before == after).all()
+
+
+@pytest.mark.slow
+def test_readme_figures_writes_the_five_pictures(tiny_world, checkpoint, tmp_path) -> None:
+    from ego3rt.viz.readme_figures import README_PICTURES, main as readme_main
+
+    assert readme_main(["--checkpoint", str(checkpoint), "--data", str(tiny_world.dataroot), "--split",
+                        val_split(tiny_world), "--device", "cpu", "--out", str(tmp_path / "docs")]) == 0
+    assert sorted(p.name for p in (tmp_path / "docs").iterdir()) == sorted(f"{n}.png" for n in README_PICTURES)

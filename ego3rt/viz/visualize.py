@@ -1,0 +1,95 @@
+"""A checkpoint's pictures: one sample's BEV / cameras / 3D representation, the split's statistics,
+the run's training curves and (given the devkit's metric details) its precision-recall curves."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import torch
+
+from ego3rt.errors import UserError
+
+
+def visualize_checkpoint(checkpoint: str | Path, data: str | Path, out: str | Path, *, split: str | None = None,
+                         sample: str | None = None, index: int = 0, version: str | None = None, device: str = "auto",
+                         score_threshold: float = 0.3, with_gt: bool = True, pca: bool = True, stats: bool = True,
+                         eval_dir: str | Path | None = None) -> dict[str, Any]:
+    """Write the pictures into ``out``.
+
+    returns {"sample": token, "index": position in the split, "split", "step": checkpoint step,
+    "pictures": {name: path}} with names bev, bev_ground_truth, cameras, representation, stats,
+    curves, pr_curves (those there is data for).
+    """
+    from ego3rt.data.batch import collate
+    from ego3rt.data.dataset import NuScenesDataset
+    from ego3rt.eval.model_io import decoder_for, load_run
+    from ego3rt.viz.report import run_pictures
+    from ego3rt.viz.sample import render_sample
+
+    if not 0.0 <= score_threshold <= 1.0:
+        raise UserError(f"--score-threshold: expected a score in [0, 1], got {score_threshold}")
+    out = Path(out)
+    options = SimpleNamespace(data=str(data), version=version, batch_size=None, workers=None, device=device)
+    model, cfg, state = load_run(checkpoint, options)
+    split = split or cfg.data.val_split
+    dataset = NuScenesDataset(cfg, split, train=False)
+    position = sample_position(dataset, sample, index, split)
+    batch = collate([dataset[position]])
+    model_device = next(model.parameters()).device
+    with torch.no_grad():
+        output = model(batch.images.to(model_device), batch.cameras.to(model_device))
+    detections = decoder_for(cfg)(output.det)[0] if output.det else None
+    eyes = getattr(model, "eyes", None)
+    polar_grid = eyes.polar if eyes is not None and getattr(eyes, "layout", "polar") == "polar" else None
+    with torch.no_grad():
+        bev_features = eyes.to_bev(output.polar[:1])[0] if eyes is not None else None
+    written = render_sample(
+        out, cfg, batch, 0, detections=detections, seg_logits=None if output.seg is None else output.seg[0],
+        polar=output.polar[0], bev_features=bev_features, polar_grid=polar_grid, with_gt=with_gt,
+        score_threshold=score_threshold, pca=pca,
+    )
+    if stats:
+        written.append(split_statistics(out / "stats.png", cfg, split))
+    run_dir = run_dir_of(Path(state["path"]))
+    if run_dir is not None:
+        written += run_pictures(run_dir, eval_dir, out_dir=out)
+    elif eval_dir is not None:
+        from ego3rt.viz.curves import render_pr_curves
+
+        written.append(render_pr_curves(out / "pr_curves.png", eval_dir))
+    return {"sample": batch.sample_tokens[0], "index": position, "split": split, "step": state["step"],
+            "pictures": {path.stem: path for path in written}}
+
+
+def sample_position(dataset: Any, token: str | None, index: int, split: str) -> int:
+    """The dataset position of sample ``token`` (or of ``index``); UserError when there is none."""
+    if len(dataset) == 0:
+        raise UserError(f"--split {split}: has no samples")
+    if token is not None:
+        tokens = [record["token"] for record in dataset.records]
+        if token not in tokens:
+            raise UserError(f"--sample {token}: not a sample of split {split}")
+        return tokens.index(token)
+    if not 0 <= index < len(dataset):
+        raise UserError(f"--index {index}: expected 0..{len(dataset) - 1} (split {split} has {len(dataset)} samples)")
+    return index
+
+
+def split_statistics(path: Path, cfg: Any, split: str) -> Path:
+    """The heat map of object centres (1 m cells over the run's BEV range) and per-class counts of ``split``."""
+    from ego3rt.eval.devkit import open_nuscenes, split_sample_tokens
+    from ego3rt.geometry.grid import BevGrid
+    from ego3rt.viz.stats import class_counts, location_heatmap, object_locations, render_stats
+
+    nusc = open_nuscenes(cfg.data.dataroot, cfg.data.version)
+    xy, labels = object_locations(nusc, split_sample_tokens(nusc, split))
+    half = cfg.grid.half_extent
+    grid = BevGrid.square(half, 1.0 if float(2 * half).is_integer() else cfg.grid.det_resolution)
+    return render_stats(path, location_heatmap(xy, grid), class_counts(labels), grid, title=f"split {split}")
+
+
+def run_dir_of(checkpoint: Path) -> Path | None:
+    """RUN for a checkpoint at RUN/checkpoints/step_N (None for a checkpoint kept elsewhere)."""
+    return checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else None
