@@ -58,12 +58,14 @@ def test_meter_hand_checked_values_and_empty_class() -> None:
 
 
 def test_meter_valid_mask_excludes_pixels() -> None:
-    probs = torch.ones(1, 1, 1, 4)
-    target = torch.tensor([[[[True, False, True, False]]]])
-    valid = torch.tensor([[[[True, True, False, False]]]])
+    probs = torch.tensor([[[[1.0, 1.0, 1.0, 1.0, 0.5]]]])  # exactly 0.5 is not > 0.5
+    target = torch.tensor([[[[True, False, True, False, True]]]])
+    valid = torch.tensor([[[[True, True, False, False, True]]]])
     meter = SegmentationMeter(class_names=("a",), sweep=())
     meter.update(probs, target, valid)
-    assert meter.compute()["iou"]["a"] == pytest.approx(1 / 2)
+    assert meter.compute()["iou"]["a"] == pytest.approx(1 / 3)
+    with pytest.raises(ValueError, match="valid"):
+        meter.update(probs, target, valid[..., :4])
 
 
 def test_meter_rejects_bad_shapes() -> None:

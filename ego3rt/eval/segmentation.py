@@ -57,21 +57,10 @@ class SegmentationMeter:
             raise ValueError(f"target: expected shape {tuple(probs.shape)}, got {tuple(target.shape)}")
         if keys is not None and len(keys) != probs.shape[0]:
             raise ValueError(f"keys: expected {probs.shape[0]} sample tokens, got {len(keys)}")
-        truth = target.bool()
-        if valid is not None:
-            if valid.dim() != 4 or valid.shape[0] != probs.shape[0] or valid.shape[2:] != probs.shape[2:]:
-                raise ValueError(f"valid: expected shape (B, 1 or {c}, H, W), got {tuple(valid.shape)}")
-            valid = valid.bool().expand_as(truth)
-            truth = truth & valid
-        probs = probs.float()
-        inter, union = [], []
-        for threshold in self.thresholds.tolist():
-            pred = probs > threshold  # b c h w
-            if valid is not None:
-                pred = pred & valid
-            inter.append((pred & truth).sum(dim=(2, 3)).double().cpu())  # b c
-            union.append((pred | truth).sum(dim=(2, 3)).double().cpu())
-        inter_btc, union_btc = torch.stack(inter, 1), torch.stack(union, 1)  # b t c
+        if valid is not None and (valid.dim() != 4 or valid.shape[0] != probs.shape[0] or valid.shape[1] not in (1, c)
+                                  or valid.shape[2:] != probs.shape[2:]):
+            raise ValueError(f"valid: expected shape (B, 1 or {c}, H, W), got {tuple(valid.shape)}")
+        inter_btc, union_btc = self._counts(probs, target.bool(), valid)  # b t c
         if keys is None:
             self.intersection += inter_btc.sum(0)
             self.union += union_btc.sum(0)
@@ -79,6 +68,25 @@ class SegmentationMeter:
         else:
             for key, i, u in zip(keys, inter_btc, union_btc):
                 self._per_sample.setdefault(key, (i, u))
+
+    def _counts(self, probs: Tensor, truth: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Intersection and union (B, T, C) at every threshold in one pass.
+
+        Each pixel's probability is bucketed between the sorted thresholds (float64, so that
+        "p > t" is exact); a pixel is predicted at threshold k when its bucket is above k, so the
+        counts at every threshold are suffix sums of one histogram per (sample, class, truth).
+        """
+        b, c = probs.shape[:2]
+        t = len(self.thresholds)
+        bucket = torch.bucketize(probs.double(), self.thresholds.to(probs.device))  # b c h w, in [0, T]
+        key = ((torch.arange(b * c, device=probs.device).view(b, c, 1, 1) * 2 + truth.long()) * (t + 1) + bucket)
+        if valid is not None:
+            key = key[valid.bool().expand_as(truth)]
+        hist = torch.bincount(key.flatten(), minlength=b * c * 2 * (t + 1)).double().cpu().view(b, c, 2, t + 1)
+        above = hist.flip(-1).cumsum(-1).flip(-1)[..., 1:]  # b c 2 t: pixels with p > threshold k
+        inter = above[:, :, 1]  # b c t
+        union = hist[:, :, 1].sum(-1, keepdim=True) + above[:, :, 0]
+        return inter.transpose(1, 2), union.transpose(1, 2)
 
     def state(self) -> dict[str, Any]:
         """Picklable counts, to gather from other processes and :meth:`merge`."""
