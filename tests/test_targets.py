@@ -138,3 +138,26 @@ def test_bad_shapes_raise():
         box_coder.encode(torch.zeros(3, 7), GRID)
     with pytest.raises(ValueError, match="labels"):
         build_targets([torch.zeros(1, 9)], [torch.tensor([10])], GRID, LossConfig())
+
+
+def test_heatmaps_equal_a_per_object_window_loop():
+    """Vectorised drawing == one Gaussian window per object, clipped at the borders (mmdet3d's way)."""
+    h, w = GRID.shape
+    boxes = random_boxes(40, GRID, seed=6)
+    labels = torch.randint(0, 10, (40,), generator=torch.Generator().manual_seed(6))
+    cfg = LossConfig()
+    targets = build_targets([boxes], [labels], GRID, cfg)
+    cells, _, _ = box_coder.encode(boxes, GRID)
+    from ego3rt.train.targets import LOCAL_INDEX, TASK_OF_CLASS
+
+    expected = [torch.zeros(len(g), h, w) for g in TASK_GROUPS]
+    for k in range(len(boxes)):
+        r = max(cfg.min_radius, int(gaussian_radius(boxes[k:k + 1, 3] / 0.6, boxes[k:k + 1, 4] / 0.6, 0.1)))
+        ix, iy = cells[k].tolist()
+        heat = expected[TASK_OF_CLASS[int(labels[k])]][LOCAL_INDEX[int(labels[k])]]
+        for j in range(max(iy - r, 0), min(iy + r + 1, h)):
+            for i in range(max(ix - r, 0), min(ix + r + 1, w)):
+                value = math.exp(-((i - ix) ** 2 + (j - iy) ** 2) / (2 * ((2 * r + 1) / 6) ** 2))
+                heat[j, i] = max(heat[j, i].item(), value)
+    for ours, ref in zip(targets, expected):
+        torch.testing.assert_close(ours.heatmap[0], ref, atol=1e-6, rtol=0)
