@@ -187,3 +187,21 @@ def test_attribute_validity_and_defaults_agree_with_the_devkit():
         assert [a for a, ok in zip(ATTRIBUTES, table[c].tolist()) if ok] == relevant, name
         for attr in defaults[:, c].tolist():
             assert (ATTRIBUTES[attr] in relevant) if attr >= 0 else not relevant, name
+
+
+def test_local_maximum_keeps_one_peak_per_blob_on_a_coarse_grid():
+    """3 m cells (tiny preset): circle NMS (<= 2.35 m) cannot merge neighbouring cells of one Gaussian,
+    the 3x3 local-maximum option can."""
+    from ego3rt.train.loss_config import LossConfig
+    from ego3rt.train.targets import build_targets
+
+    grid = BevGrid.square(48.0, 3.0)
+    boxes = torch.tensor([[10.0, 5.0, 0.8, 4.5, 2.0, 1.6, 0.3, 1.0, 0.0], [-20.0, 13.0, 0.8, 4.5, 2.0, 1.6, 0.0, 0.0, 0.0]])
+    targets = build_targets([boxes], [torch.tensor([0, 0])], grid, LossConfig())
+    head = {k: torch.zeros(1, c, *grid.shape) for k, c in box_coder.HEAD_CHANNELS.items()}
+    head["heatmap"] = torch.logit(targets[0].heatmap.clamp(1e-6, 1 - 1e-6))  # a perfectly learnt Gaussian
+    det = [head] + [{**{k: torch.zeros(1, c, *grid.shape) for k, c in box_coder.HEAD_CHANNELS.items()},
+                     "heatmap": torch.full((1, len(g), *grid.shape), LOW)} for g in TASK_GROUPS[1:]]
+    assert len(decode_detections(det, grid, DecodeConfig())[0].scores) > 2
+    peaks = decode_detections(det, grid, DecodeConfig(local_maximum=True))[0]
+    assert len(peaks.scores) == 2 and peaks.scores.tolist() == pytest.approx([1.0, 1.0], abs=1e-5)

@@ -50,6 +50,10 @@ class DecodeConfig:
     # (the released values were tuned that way); "metres": when the distance <= radius.
     nms_distance: Literal["squared", "metres"] = "squared"
     max_per_class: int = 83
+    # ours, off in the authors' config: keep only heatmap cells that are the maximum of their 3x3
+    # neighbourhood before top-k (CenterNet's peak extraction). Needed on coarse grids, where the
+    # circle-NMS radii are smaller than a cell (tiny preset: 3 m cells).
+    local_maximum: bool = False
     max_per_sample: int = 500  # the nuScenes submission limit
     moving_speed: float = 0.2  # m/s; above it the default attribute is "moving" / "with rider"
 
