@@ -59,42 +59,53 @@ def cast(origin: np.ndarray, dirs: np.ndarray, boxes: Boxes, windows: list[Windo
     test, or None to skip the box.
     """
     rows, cols = dirs.shape[:2]
+    dirs = dirs.astype(np.float32)
     dz = dirs[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_ground = np.where(dz < -1e-9, -origin[2] / dz, np.inf)
-    t_ground = np.where(t_ground <= max_t, t_ground, np.inf)
+        t_ground = np.where(dz < -1e-9, np.float32(-origin[2]) / dz, np.float32(np.inf))
+    t_ground = np.where(t_ground <= max_t, t_ground, np.float32(np.inf)).astype(np.float32)
     hits = Hits(
         t=t_ground,
         index=np.where(np.isfinite(t_ground), GROUND, NOTHING).astype(np.int64),
-        normal=np.broadcast_to(np.array([0.0, 0.0, 1.0]), (rows, cols, 3)).copy(),
-        local=np.zeros((rows, cols, 3)),
+        normal=np.broadcast_to(np.array([0.0, 0.0, 1.0], dtype=np.float32), (rows, cols, 3)).copy(),
+        local=np.zeros((rows, cols, 3), dtype=np.float32),
         coverage=np.zeros(len(boxes), dtype=np.int64),
     )
+    all_rows, all_cols = np.arange(rows), np.arange(cols)
     for k, window in enumerate(windows):
         if window is None:
             continue
         r_idx, c_idx = window
-        d_local = dirs[r_idx][:, c_idx] @ boxes.rotation[k]  # n m 3 (box_from_world applied to row vectors)
-        o_local = (origin - boxes.centre[k]) @ boxes.rotation[k]  # 3
-        d_safe = np.where(np.abs(d_local) < 1e-12, 1e-12, d_local)
-        inv = 1.0 / d_safe
-        t1 = (-boxes.half[k] - o_local) * inv
-        t2 = (boxes.half[k] - o_local) * inv
-        t_near, t_far = np.minimum(t1, t2), np.maximum(t1, t2)
-        t_enter = t_near.max(-1)
-        hit = (t_enter <= t_far.min(-1)) & (t_enter > 1e-6) & (t_enter <= max_t)
-        hits.coverage[k] = int(hit.sum())
-        best = hits.t[r_idx][:, c_idx]
-        closer = hit & (t_enter < best)
+        d = dirs[r_idx][:, c_idx]  # n m 3
+        rot = boxes.rotation[k].astype(np.float32)
+        o_local = ((origin - boxes.centre[k]) @ boxes.rotation[k]).astype(np.float32)  # 3
+        t_enter = t_exit = None
+        d_local, near = [], []
+        for j in range(3):  # slab test, one box axis at a time (n m arrays, no small trailing axis)
+            dj = d[..., 0] * rot[0, j] + d[..., 1] * rot[1, j] + d[..., 2] * rot[2, j]
+            dj = np.where(np.abs(dj) < 1e-12, np.float32(1e-12), dj)
+            inv = np.float32(1.0) / dj
+            t1 = (-boxes.half[k, j] - o_local[j]) * inv
+            t2 = (boxes.half[k, j] - o_local[j]) * inv
+            t_n, t_f = np.minimum(t1, t2), np.maximum(t1, t2)
+            t_enter = t_n if t_enter is None else np.maximum(t_enter, t_n)
+            t_exit = t_f if t_exit is None else np.minimum(t_exit, t_f)
+            d_local.append(dj)
+            near.append(t_n)
+        hit = (t_enter <= t_exit) & (t_enter > 1e-6) & (t_enter <= max_t)
+        hits.coverage[k] = int(np.count_nonzero(hit))
+        closer = hit & (t_enter < hits.t[r_idx][:, c_idx])
         if not closer.any():
             continue
-        axis = t_near.argmax(-1)  # n m: the face entered
-        sign = -np.sign(np.take_along_axis(d_safe, axis[..., None], -1)[..., 0])
-        normal = boxes.rotation[k][:, axis].transpose(1, 2, 0) * sign[..., None]  # n m 3
-        local = o_local + t_enter[..., None] * d_local
-        for name, new in (("t", t_enter), ("index", k), ("normal", normal), ("local", local)):
-            field = getattr(hits, name)
-            block = field[r_idx][:, c_idx]
-            block[closer] = new[closer] if isinstance(new, np.ndarray) else new
-            field[r_idx, c_idx] = block  # a copy for index arrays, so always write back
+        rr, cc = np.nonzero(closer)
+        r_abs, c_abs = all_rows[r_idx][rr], all_cols[c_idx][cc]
+        t_sel = t_enter[rr, cc]
+        near_sel = np.stack([n[rr, cc] for n in near], -1)  # p 3
+        d_sel = np.stack([dl[rr, cc] for dl in d_local], -1)  # p 3
+        axis = near_sel.argmax(-1)  # p: the face entered
+        sign = -np.sign(np.take_along_axis(d_sel, axis[:, None], -1)[:, 0])
+        hits.t[r_abs, c_abs] = t_sel
+        hits.index[r_abs, c_abs] = k
+        hits.normal[r_abs, c_abs] = rot[:, axis].T * sign[:, None]
+        hits.local[r_abs, c_abs] = o_local + t_sel[:, None] * d_sel
     return hits

@@ -32,13 +32,19 @@ class Solids:
 
 
 def camera_rays(intrinsic: np.ndarray, global_from_cam: np.ndarray, size_wh: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """origin (3,) and unit directions (H, W, 3) in the global frame of every pixel centre."""
+    """origin (3,) and unit directions (H, W, 3) float32 in the global frame of every pixel centre."""
     w, h = size_wh
-    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    pix = np.stack([u, v, np.ones_like(u)], -1)  # h w 3
-    d_cam = pix @ np.linalg.inv(intrinsic).T
+    (fx, skew, cx), (_, fy, cy) = intrinsic[0], intrinsic[1]
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64) + 0.5, np.arange(h, dtype=np.float64) + 0.5)
+    y = (v - cy) / fy  # K^-1 [u, v, 1] for K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]
+    x = (u - cx - skew * y) / fx
+    d_cam = np.stack([x, y, np.ones_like(x)], -1)  # h w 3
     d = d_cam @ global_from_cam[:3, :3].T
-    return global_from_cam[:3, 3].copy(), d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return global_from_cam[:3, 3].copy(), (d / np.linalg.norm(d, axis=-1, keepdims=True)).astype(np.float32)
+
+
+NEAR = 0.05  # m: boxes are clipped to z > NEAR in front of a camera to find their pixel rectangle
+_EDGES = np.array([(a, a | bit) for a in range(8) for bit in (1, 2, 4) if not a & bit])  # the 12 edges of Boxes.corners()
 
 
 def camera_windows(boxes: Boxes, intrinsic: np.ndarray, cam_from_global: np.ndarray, size_wh: tuple[int, int],
@@ -49,12 +55,15 @@ def camera_windows(boxes: Boxes, intrinsic: np.ndarray, cam_from_global: np.ndar
     out: list[Window | None] = []
     for c in corners:
         z = c[:, 2]
-        if (z <= 0.05).all() or np.linalg.norm(c, axis=-1).min() > max_distance:
+        if (z <= NEAR).all() or np.linalg.norm(c, axis=-1).min() > max_distance:
             out.append(None)
             continue
-        if (z <= 0.05).any():
-            out.append((slice(0, h), slice(0, w)))
-            continue
+        if (z <= NEAR).any():  # keep the corners in front and where the edges cross the near plane
+            a, b = c[_EDGES[:, 0]], c[_EDGES[:, 1]]
+            crossing = (a[:, 2] - NEAR) * (b[:, 2] - NEAR) < 0
+            f = (NEAR - a[crossing, 2]) / (b[crossing, 2] - a[crossing, 2])
+            c = np.concatenate([c[z > NEAR], a[crossing] + f[:, None] * (b[crossing] - a[crossing])])
+            z = np.maximum(c[:, 2], NEAR)
         uv = c[:, :2] / z[:, None] @ intrinsic[:2, :2].T + intrinsic[:2, 2]
         u0, v0 = np.floor(uv.min(0)).astype(int) - 1
         u1, v1 = np.ceil(uv.max(0)).astype(int) + 1
@@ -64,51 +73,60 @@ def camera_windows(boxes: Boxes, intrinsic: np.ndarray, cam_from_global: np.ndar
 
 
 def _sky(dirs: np.ndarray) -> np.ndarray:
-    up = np.clip(dirs[..., 2:3], 0.0, 1.0)
-    horizon, zenith = np.array([0.78, 0.84, 0.90]), np.array([0.32, 0.52, 0.85])
-    return horizon + (zenith - horizon) * np.sqrt(up)
+    up = np.sqrt(np.clip(dirs[..., 2:3], 0.0, 1.0)).astype(np.float32)
+    horizon, zenith = np.array([0.78, 0.84, 0.90], np.float32), np.array([0.32, 0.52, 0.85], np.float32)
+    return horizon + (zenith - horizon) * up
 
 
-def _box_details(solids: Solids, hits: Hits, colour: np.ndarray) -> np.ndarray:
-    """Glass, wheels, heads, stripes and windows from each hit's box-local position."""
-    is_box = hits.index >= 0
-    k = np.where(is_box, hits.index, 0)
-    style = np.where(is_box, solids.style[k], -1)
-    half = solids.boxes.half[k]  # r c 3
-    rel = hits.local / np.maximum(half, 1e-6)  # r c 3 in [-1, 1]
-    side = np.abs(hits.normal[..., 2]) < 0.5
-    glass = (style == VEHICLE) & side & (rel[..., 2] > 0.25) & (rel[..., 2] < 0.8)
-    wheel = (style == VEHICLE) & side & (rel[..., 2] < -0.55) & (np.abs(np.abs(rel[..., 0]) - 0.6) < 0.2)
-    colour = np.where(glass[..., None], np.array([0.12, 0.15, 0.19]), colour)
-    colour = np.where(wheel[..., None], np.array([0.05, 0.05, 0.05]), colour)
-    person = (style == PEDESTRIAN) | (style == RIDER)
-    colour = np.where((person & (rel[..., 2] > 0.75))[..., None], np.array([0.80, 0.62, 0.50]), colour)
-    colour = np.where(((style == PEDESTRIAN) & (rel[..., 2] < -0.1))[..., None], np.array([0.15, 0.15, 0.18]), colour)
-    colour = np.where(((style == CYCLE) | (style == RIDER))[..., None] & (rel[..., 2] < -0.3)[..., None], np.array([0.08, 0.08, 0.08]), colour)
-    stripe = ((style == CONE) & (np.abs(rel[..., 2] - 0.2) < 0.15)) | ((style == BARRIER) & (np.floor(rel[..., 1] * 3) % 2 == 0))
-    colour = np.where(stripe[..., None], np.array([0.90, 0.10, 0.08]), colour)
-    facade_u = np.where(np.abs(hits.normal[..., 0]) > 0.5, hits.local[..., 1], hits.local[..., 0])
-    z = hits.local[..., 2] + half[..., 2]
-    window = (style == BUILDING) & side & (z > 2.0) & (facade_u % 3.2 > 1.0) & (facade_u % 3.2 < 2.4) & (z % 3.4 > 1.1) & (z % 3.4 < 2.5)
-    return np.where(window[..., None], np.array([0.20, 0.26, 0.32]), colour)
+def _box_colours(solids: Solids, k: np.ndarray, local: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """(P, 3) colours of P box hits: the instance colour with glass, wheels, heads, stripes, windows.
+
+    k: (P,) box indices; local: (P, 3) box-frame hit points; normal: (P, 3) world normals.
+    """
+    colour = solids.colour[k].copy()
+    style = solids.style[k]
+    half = solids.boxes.half[k].astype(np.float32)
+    rel = local / np.maximum(half, 1e-6)  # p 3 in [-1, 1]
+    side = np.abs(normal[:, 2]) < 0.5
+
+    def paint(mask: np.ndarray, rgb: tuple[float, float, float]) -> None:
+        colour[mask] = rgb
+
+    vehicle = (style == VEHICLE) & side
+    paint(vehicle & (rel[:, 2] > 0.25) & (rel[:, 2] < 0.8), (0.12, 0.15, 0.19))  # glass
+    paint(vehicle & (rel[:, 2] < -0.55) & (np.abs(np.abs(rel[:, 0]) - 0.6) < 0.2), (0.05, 0.05, 0.05))  # wheels
+    paint(((style == PEDESTRIAN) | (style == RIDER)) & (rel[:, 2] > 0.75), (0.80, 0.62, 0.50))  # heads
+    paint((style == PEDESTRIAN) & (rel[:, 2] < -0.1), (0.15, 0.15, 0.18))  # legs
+    paint(((style == CYCLE) | (style == RIDER)) & (rel[:, 2] < -0.3), (0.08, 0.08, 0.08))  # wheels
+    paint((style == CONE) & (np.abs(rel[:, 2] - 0.2) < 0.15), (0.95, 0.95, 0.95))  # reflective band
+    paint((style == BARRIER) & (np.floor(rel[:, 1] * 3) % 2 == 0), (0.90, 0.10, 0.08))  # stripes
+    building = (style == BUILDING) & side
+    if building.any():
+        facade = np.where(np.abs(normal[:, 0]) > 0.5, local[:, 1], local[:, 0])
+        z = local[:, 2] + half[:, 2]
+        paint(building & (z > 2.0) & (facade % 3.2 > 1.0) & (facade % 3.2 < 2.4) & (z % 3.4 > 1.1) & (z % 3.4 < 2.5),
+              (0.20, 0.26, 0.32))
+    return colour
 
 
 def shade(solids: Solids, origin: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
-    """RGB float (R, C, 3) in [0, 1] of every ray's hit."""
-    is_box = hits.index >= 0
-    k = np.where(is_box, hits.index, 0)
-    colour = np.where(is_box[..., None], solids.colour[k], 0.0)
-    colour = _box_details(solids, hits, colour)
-    is_ground = hits.index == GROUND
-    if is_ground.any():
-        xy = origin[:2] + hits.t[is_ground][:, None] * dirs[is_ground][:, :2]
-        colour[is_ground] = solids.ground.colour(xy)[0]
-    light = 0.45 + 0.55 * np.clip(hits.normal @ solids.sun, 0.0, 1.0)
-    light = np.where(is_ground, 0.45 + 0.55 * solids.sun[2], light)
-    rgb = colour * light[..., None]
-    haze = 1.0 - np.exp(-np.where(np.isfinite(hits.t), hits.t, 0.0) / 400.0)
-    rgb = rgb * (1 - haze[..., None]) + _sky(dirs) * haze[..., None]
-    return np.where((hits.index == NOTHING)[..., None], _sky(dirs), rgb)
+    """RGB float32 (R, C, 3) in [0, 1] of every ray's hit."""
+    sky = _sky(dirs)
+    rgb = sky.copy()
+    ground = hits.index == GROUND
+    if ground.any():
+        t = hits.t[ground]
+        xy = origin[:2] + t[:, None] * dirs[ground][:, :2]
+        rgb[ground] = solids.ground.colour(xy)[0] * np.float32(0.45 + 0.55 * solids.sun[2])
+    box = hits.index >= 0
+    if box.any():
+        normal = hits.normal[box]
+        light = 0.45 + 0.55 * np.clip(normal @ solids.sun.astype(np.float32), 0.0, 1.0)
+        rgb[box] = _box_colours(solids, hits.index[box], hits.local[box], normal) * light[:, None]
+    hit = ground | box
+    haze = (1.0 - np.exp(-hits.t[hit] / 400.0)).astype(np.float32)[:, None]
+    rgb[hit] = rgb[hit] * (1 - haze) + sky[hit] * haze
+    return rgb
 
 
 def render_camera(solids: Solids, intrinsic: np.ndarray, global_from_cam: np.ndarray, size_wh: tuple[int, int],
@@ -120,10 +138,12 @@ def render_camera(solids: Solids, intrinsic: np.ndarray, global_from_cam: np.nda
     coverage (num_agents,) the pixels each agent would cover without occluders.
     """
     origin, dirs = camera_rays(intrinsic, global_from_cam, size_wh)
-    cam_from_global = np.linalg.inv(global_from_cam)
+    cam_from_global = np.eye(4)
+    cam_from_global[:3, :3] = global_from_cam[:3, :3].T
+    cam_from_global[:3, 3] = -global_from_cam[:3, :3].T @ global_from_cam[:3, 3]
     hits = cast(origin, dirs, solids.boxes, camera_windows(solids.boxes, intrinsic, cam_from_global, size_wh))
     rgb = shade(solids, origin, dirs, hits)
     if noise > 0:
-        rgb = rgb + rng.normal(0.0, noise, rgb.shape)
+        rgb = rgb + np.float32(noise) * rng.standard_normal(rgb.shape, dtype=np.float32)
     ids = np.where((hits.index >= 0) & (hits.index < solids.num_agents), hits.index, -1).astype(np.int32)
     return (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8), ids, hits.coverage[: solids.num_agents]
