@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import random
 from pathlib import Path
 
 import numpy as np
@@ -173,7 +174,7 @@ def _marker_centroid(image: torch.Tensor, normalization: str, hw: tuple[int, int
 @pytest.mark.parametrize("train", [False, True])
 def test_images_boxes_and_maps_stay_consistent_under_augmentation(world: Path, name: str, train: bool) -> None:
     """The marker seen in the augmented image sits where the batch's rig projects it; BEV targets are untouched."""
-    torch.manual_seed(0)
+    random.seed(0)
     cfg = handmade_config(world, *AUGMENTATIONS[name])
     reference = NuScenesDataset(handmade_config(world), "hm_train", train=False)[1]
     sample = NuScenesDataset(cfg, "hm_train", train=train)[1]
@@ -191,11 +192,12 @@ def test_images_boxes_and_maps_stay_consistent_under_augmentation(world: Path, n
 
 
 def test_photometric_distortion_changes_pixels_not_geometry(world: Path) -> None:
-    torch.manual_seed(1)
+    random.seed(1)  # the distortion draws from Python's generator, seeded per loader worker
     cfg = handmade_config(world)
     plain = NuScenesDataset(cfg, "hm_train", train=False)[0]
     distorted = NuScenesDataset(cfg, "hm_train", train=True)[0]
     assert not torch.equal(plain.images, distorted.images)
+    assert distorted.images.shape == plain.images.shape and (distorted.images[:, :, 90:] == 0).all()
     torch.testing.assert_close(plain.cameras.intrinsics, distorted.cameras.intrinsics)
     off = NuScenesDataset(handmade_config(world, "data.photometric=false"), "hm_train", train=True)[0]
     assert torch.equal(plain.images, off.images)
@@ -267,3 +269,34 @@ def test_root_without_maps_gives_no_map_targets(tmp_path: Path) -> None:
     with pytest.warns(UserWarning, match="no map expansion"):
         dataset = NuScenesDataset(handmade_config(root), "hm_train", train=False)
     assert dataset[0].maps is None and collate([dataset[0], dataset[1]]).maps is None
+
+
+def test_photometric_steps_follow_mmdet() -> None:
+    """Brightness alone adds a constant; hue alone keeps grey pixels grey and rotates a red one; all stay in [0, 255]."""
+    from types import SimpleNamespace
+
+    from ego3rt.data.images import photometric
+
+    image = torch.tensor([[[255, 128]], [[0, 128]], [[0, 128]]], dtype=torch.uint8)  # a red and a grey pixel
+    cfg = SimpleNamespace(brightness=32.0, contrast=0.5, saturation=0.5, hue=18.0)
+
+    class Draws(random.Random):
+        """random() answers in order (< 0.5 means 'apply'); uniform() returns the top of the range."""
+
+        def __init__(self, answers):
+            super().__init__(0)
+            self.answers = list(answers)
+
+        def random(self):
+            return self.answers.pop(0)
+
+        def uniform(self, a, b):
+            return b
+
+    brighter = photometric(image, cfg, Draws([0.1, 0.9, 0.9, 0.9, 0.9]))  # brightness only (+32)
+    torch.testing.assert_close(brighter[:, 0, 1], torch.full((3,), 160.0))
+    hue = photometric(image, cfg, Draws([0.9, 0.9, 0.9, 0.1, 0.9]))  # hue only (+18 deg)
+    torch.testing.assert_close(hue[:, 0, 1], torch.full((3,), 128.0), atol=0.5, rtol=0)
+    r, g, b = hue[:, 0, 0].tolist()
+    assert r == pytest.approx(255, abs=1) and b == pytest.approx(0, abs=1) and g == pytest.approx(255 * 18 / 60, abs=2)
+    assert hue.dtype == torch.float32 and (photometric(image, cfg, random.Random(3)) <= 255).all()

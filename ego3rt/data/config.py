@@ -34,14 +34,14 @@ class DataConfig:
     pad_divisor: int = 32
     # "caffe": BGR, minus mean, std 1 (the authors' ResNet); "imagenet": RGB in [0, 1], ImageNet mean/std.
     normalization: Literal["caffe", "imagenet"] = "caffe"
-    # Photometric distortion in training, torchvision ColorJitter factors: brightness in
-    # [1 - b, 1 + b] (mmdet adds +-32 of 255 instead), contrast and saturation in [0.5, 1.5],
-    # hue +-18 deg as mmdet's PhotoMetricDistortion; never touches the geometry.
+    # Photometric distortion in training, as mmdet's PhotoMetricDistortion (each step p = 1/2):
+    # brightness + U(-32, 32) of 255, contrast and saturation * U(0.5, 1.5), hue + U(-18, 18) deg.
+    # Never touches the geometry.
     photometric: bool = True
-    brightness: float = 32.0 / 255.0
+    brightness: float = 32.0
     contrast: float = 0.5
     saturation: float = 0.5
-    hue: float = 18.0 / 360.0
+    hue: float = 18.0
     # BEV map targets from the map expansion; when the root has no maps/expansion folder
     # the batch's maps are None.
     maps: bool = True

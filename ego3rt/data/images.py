@@ -96,13 +96,40 @@ def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random
     return ImageGeometry(tuple(source_hw), resized, left, top, cropped, padded)
 
 
-def photometric(image: Tensor, data_cfg) -> Tensor:
-    """(3, H, W) uint8 RGB with random brightness, contrast, saturation and hue (random order); geometry untouched."""
-    from torchvision.transforms import v2
+def photometric(image: Tensor, data_cfg, rng: random.Random | None = None) -> Tensor:
+    """(3, H, W) uint8 RGB -> float32 RGB in [0, 255], distorted as mmdet's PhotoMetricDistortion.
 
-    jitter = v2.ColorJitter(brightness=data_cfg.brightness, contrast=data_cfg.contrast,
-                            saturation=data_cfg.saturation, hue=data_cfg.hue)
-    return jitter(image)
+    Each step with probability 1/2, in this order: brightness + U(-b, b); contrast * U(1 - c, 1 + c)
+    (before or after the colour steps, at random); in HSV (OpenCV): saturation * U(1 - s, 1 + s),
+    hue + U(-h, h) degrees (wrapping). Unlike mmdet the result is clipped to [0, 255].
+    The geometry is never touched.
+    """
+    import cv2
+
+    rng = rng or random
+    x = image.permute(1, 2, 0).numpy().astype(np.float32)  # h w 3
+    if rng.random() < 0.5:
+        x += rng.uniform(-data_cfg.brightness, data_cfg.brightness)
+    contrast_first = rng.random() < 0.5
+
+    def contrast(a: np.ndarray) -> np.ndarray:
+        if rng.random() < 0.5:
+            a *= rng.uniform(1 - data_cfg.contrast, 1 + data_cfg.contrast)
+        return a
+
+    if contrast_first:
+        x = contrast(x)
+    saturate, shift = rng.random() < 0.5, rng.random() < 0.5
+    if saturate or shift:
+        hsv = cv2.cvtColor(np.clip(x, 0, 255), cv2.COLOR_RGB2HSV)  # h in [0, 360), s in [0, 1], v in [0, 255]
+        if saturate:
+            hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(1 - data_cfg.saturation, 1 + data_cfg.saturation), 0, 1)
+        if shift:
+            hsv[..., 0] = (hsv[..., 0] + rng.uniform(-data_cfg.hue, data_cfg.hue)) % 360
+        x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    if not contrast_first:
+        x = contrast(x)
+    return torch.from_numpy(np.clip(x, 0, 255)).permute(2, 0, 1).contiguous()
 
 
 def normalize(images: Tensor, style: str) -> Tensor:
