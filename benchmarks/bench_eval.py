@@ -2,7 +2,7 @@
 
 Reference in the same run: the devkit's DetectionEval on its own (load + filter + evaluate), so
 the table shows what our checks and the breakdown add, as ratios. Map IoU: the meter with the
-threshold sweep vs the meter with the single 0.5 threshold.
+threshold sweep (one histogram pass) vs a plain single-threshold count.
 
     .venv/bin/python benchmarks/bench_eval.py                      # generates the tiny synthetic world
     .venv/bin/python benchmarks/bench_eval.py --data DIR --version V --split S --out runs/bench/eval.json
@@ -113,12 +113,17 @@ def main() -> int:
 
     probs = torch.rand(1, 5, 480, 480, generator=torch.Generator().manual_seed(0))
     target = probs > 0.6
-    single, sweep = SegmentationMeter(sweep=()), SegmentationMeter()
-    single_s = _time(lambda: single.update(probs, target), args.repeat)
+    sweep = SegmentationMeter()
+
+    def plain_single() -> None:  # one threshold, the obvious way
+        pred = probs > 0.5
+        (pred & target).sum(dim=(0, 2, 3)), (pred | target).sum(dim=(0, 2, 3))
+
+    single_s = _time(plain_single, args.repeat)
     sweep_s = _time(lambda: sweep.update(probs, target), args.repeat)
     rows += [
-        ("map IoU update, 1 sample 5x480x480, threshold 0.5 (reference)", single_s, 1.0),
-        (f"map IoU update, + sweep of {len(sweep.thresholds)} thresholds", sweep_s, sweep_s / single_s),
+        ("map IoU, 1 sample 5x480x480, plain 0.5 threshold (reference)", single_s, 1.0),
+        (f"map IoU, SegmentationMeter at {len(sweep.thresholds)} thresholds", sweep_s, sweep_s / single_s),
     ]
 
     print(f"{len(tokens)} samples, {num_boxes} predicted boxes, {torch.get_num_threads()} threads")

@@ -61,7 +61,7 @@ def run_inference(
                 for token, g_from_b, pred in zip(batch.sample_tokens, batch.global_from_bev, predictions):
                     if token in writer.results:  # a repeat from the sampler's padding
                         continue
-                    writer.add(token, _field(pred, "boxes").float(), _field(pred, "scores"), _field(pred, "labels"),
+                    writer.add(token, _field(pred, "boxes"), _field(pred, "scores"), _field(pred, "labels"),
                                _field(pred, "attributes"), g_from_b)
             if meter is not None and seg is not None and batch.maps is not None:
                 meter.update(torch.sigmoid(seg.float()), batch.maps, keys=batch.sample_tokens)

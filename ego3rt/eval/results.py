@@ -81,7 +81,7 @@ def sample_results(
     order = torch.argsort(scores.detach().cpu().double(), descending=True, stable=True)[:max_boxes]
     boxes = boxes.detach().cpu().double()[order].clone()
     boxes[:, VX:VY + 1] = torch.nan_to_num(boxes[:, VX:VY + 1], nan=0.0, posinf=0.0, neginf=0.0)
-    fields = nuscenes_from_boxes(boxes, global_from_bev.detach().cpu().double())
+    fields = {k: v.tolist() for k, v in nuscenes_from_boxes(boxes, global_from_bev.detach().cpu().double()).items()}
     scores = scores.detach().cpu().double()[order].tolist()
     labels = labels.detach().cpu()[order].tolist()
     attributes = attributes.detach().cpu()[order].tolist()
@@ -90,12 +90,12 @@ def sample_results(
         name = DETECTION_CLASSES[label]
         out.append({
             "sample_token": sample_token,
-            "translation": fields["translation"][i].tolist(),
-            "size": fields["size"][i].tolist(),
-            "rotation": fields["rotation"][i].tolist(),
-            "velocity": fields["velocity"][i].tolist(),
+            "translation": fields["translation"][i],
+            "size": fields["size"][i],
+            "rotation": fields["rotation"][i],
+            "velocity": fields["velocity"][i],
             "detection_name": name,
-            "detection_score": float(score),
+            "detection_score": score,
             "attribute_name": DEFAULT_ATTRIBUTE[name] if attribute < 0 else ATTRIBUTES[attribute],
         })
     return out
