@@ -185,3 +185,31 @@ def test_camera_counts_agree_with_devkit_camera_frames(nusc) -> None:
         assert got.tolist() == [expected[a["token"]] for a in anns]
         checked += int((got >= 2).sum())
     assert checked > 0  # the overlap case is exercised
+
+
+def test_region_breakdown_follows_the_predictions_region(tiny_world, all_root, tmp_path) -> None:
+    """Drop every prediction whose centre two or more cameras see: the non-overlap region keeps
+    its perfect scores, the overlap region loses every detection."""
+    nusc = open_nuscenes(all_root, tiny_world.version)
+    cameras = SampleCameras(nusc)
+    current: dict[str, str] = {}
+
+    def keep_single_view(pred):
+        bev_from_global, rigs = cameras(current["token"])
+        global_centres = pred["boxes"][:, :3] @ pred["global_from_bev"][:3, :3].T + pred["global_from_bev"][:3, 3]
+        keep = cameras_seeing(global_centres, bev_from_global, rigs) < 2
+        return {**{k: pred[k][keep] for k in ("boxes", "scores", "labels", "attributes")}, "global_from_bev": pred["global_from_bev"]}
+
+    writer = ResultsWriter()
+    for token in split_sample_tokens(nusc, ALL):
+        current["token"] = token
+        pred = keep_single_view(_ground_truth(nusc, token))
+        writer.add(token, pred["boxes"], pred["scores"], pred["labels"], pred["attributes"], pred["global_from_bev"])
+    results = writer.write(tmp_path / "results.json")
+    metrics = evaluate_detection(all_root, tiny_world.version, ALL, results, tmp_path / "eval", nusc=nusc)
+    single, multi = metrics["regions"]["non_overlap"], metrics["regions"]["overlap"]
+    assert multi["num_pred"] == 0 and multi["num_gt"] > 0 and multi["mAP"] == 0.0
+    assert single["num_pred"] == single["num_gt"]
+    for name in single["classes_with_gt"]:
+        assert single["per_class"][name]["AP"] == pytest.approx(1.0)
+    assert 0.0 < metrics["mAP"] < 1.0
