@@ -67,3 +67,37 @@ def test_all_ten_classes_with_lidar_points_in_every_split(tiny_world, nusc):
             if scene_of[nusc.get("sample", ann["sample_token"])["scene_token"]] in scenes and ann["num_lidar_pts"] > 0:
                 seen[category_to_detection_name(ann["category_name"])] += 1
         assert set(seen) == set(DETECTION_CLASSES), f"{split}: missing {set(DETECTION_CLASSES) - set(seen)}"
+
+
+def test_some_objects_in_the_overlap_of_two_cameras(nusc):
+    from nuscenes.utils.geometry_utils import BoxVisibility
+
+    sample = nusc.sample[0]
+    seen = Counter()
+    for channel in CAMERAS:
+        _, boxes, _ = nusc.get_sample_data(sample["data"][channel], box_vis_level=BoxVisibility.ANY)
+        seen.update(b.token for b in boxes)
+    # ANY counts each camera that shows part of a box: some boxes are in two cameras at once.
+    assert any(n >= 2 and nusc.get("sample_annotation", t)["num_lidar_pts"] > 0 for t, n in seen.items())
+
+
+def test_any_rig_and_mini_scene_names(tmp_path, rig_file):
+    import json
+
+    from nuscenes.eval.common.loaders import load_gt
+    from nuscenes.eval.detection.data_classes import DetectionBox
+
+    from ego3rt.synth import generate
+
+    data = json.loads(rig_file.read_text())
+    data["cameras"] = {k: v for k, v in data["cameras"].items() if k in ("CAM_FRONT", "CAM_BACK")}
+    rig = tmp_path / "rig2.json"
+    rig.write_text(json.dumps(data))
+    cfg = load_synth_config("tiny", [f"rig={rig}", "scene_names=mini", "version=v1.0-mini", "samples_per_scene=2",
+                                     "image_size=[64, 36]", "blocks=[2, 2]"])
+    world = generate(tmp_path / "w", cfg)
+    nusc = NuScenes("v1.0-mini", str(world.dataroot), verbose=False)
+    assert [s["name"] for s in nusc.scene] == ["scene-0061", "scene-0103"]
+    assert all(set(s["data"]) == {"CAM_FRONT", "CAM_BACK", "LIDAR_TOP"} for s in nusc.sample)
+    gt = load_gt(nusc, "mini_val", DetectionBox)  # the devkit's built-in split finds our val scene
+    assert len(gt.sample_tokens) == 2 and sum(len(gt[t]) for t in gt.sample_tokens) > 10

@@ -96,9 +96,8 @@ class SynthWorld:
         azimuth, elevation = rng.uniform(-math.pi, math.pi), rng.uniform(math.radians(30), math.radians(65))
         return np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
 
-    @staticmethod
-    def scene_name(index: int) -> str:
-        return f"synth-{index:04d}"
+    def scene_name(self, index: int) -> str:
+        return self.cfg.scene_name(index)
 
     def lidar_timestamp(self, scene: int, sample: int) -> int:
         return FIRST_TIMESTAMP_US + scene * SCENE_SPACING_US + int(round(sample * KEY_FRAME_PERIOD * 1e6))
