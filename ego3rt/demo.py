@@ -1,0 +1,115 @@
+"""The main job (``make demo`` / ``ego3rt demo``): from nothing to official metrics and a report.
+
+    RUN/world/            the synthetic nuScenes-format world (demo preset), reused when unchanged
+    RUN/train/            checkpoints, log.jsonl, TensorBoard events of the tiny preset
+    RUN/eval/             results.json + metrics.json of the trained model (official DetectionEval)
+    RUN/eval_untrained/   the same for the same architecture untrained (the baseline)
+    RUN/pictures/         BEV, cameras, 3D representation, statistics, curves
+    RUN/report.md, RUN/report.html
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ego3rt.config import load_run_config, to_dict
+from ego3rt.errors import UserError
+
+WORLD_STAMP = "world.yaml"
+
+
+def _say(message: str) -> None:
+    print(f"[ego3rt demo] {message}", flush=True)
+
+
+def prepare_world(out: Path, preset: str, overrides: list[str], fresh: bool) -> tuple[Any, Any]:
+    """(World, SynthConfig): generate the world into ``out/world`` unless the same one is already there."""
+    from ego3rt.synth import generate
+    from ego3rt.synth.config import load_synth_config
+    from ego3rt.synth.generate import World
+
+    synth_cfg = load_synth_config(preset, overrides)
+    wanted = yaml.safe_dump(to_dict(synth_cfg), sort_keys=True)
+    stamp = out / WORLD_STAMP
+    world_dir = out / "world"
+    if not fresh and stamp.is_file() and stamp.read_text() == wanted and world_dir.is_dir():
+        version = synth_cfg.version
+        splits = yaml.safe_load((out / "world_splits.yaml").read_text())
+        _say(f"reusing the synthetic world in {world_dir}")
+        return World(world_dir, version, splits), synth_cfg
+    _say(f"generating the synthetic world ({preset} preset) in {world_dir}")
+    start = time.perf_counter()
+    world = generate(world_dir, synth_cfg, overwrite=True)
+    (out / "world_splits.yaml").write_text(yaml.safe_dump(world.splits))
+    stamp.write_text(wanted)
+    _say(f"world ready in {time.perf_counter() - start:.0f} s: {sum(len(s) for s in world.splits.values())} scenes")
+    return world, synth_cfg
+
+
+def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, world_overrides: list[str],
+             fresh: bool = False) -> Path:
+    """Run the whole main job into ``out``; returns the path of ``report.md``."""
+    import torch
+
+    from ego3rt.eval.model_io import decoder_for, load_trained_model
+    from ego3rt.eval.pipeline import evaluate_model, headline
+    from ego3rt.eval.report import format_metrics
+    from ego3rt.model import build_model
+    from ego3rt.train.distributed import pick_device
+    from ego3rt.train.loop import seed_everything, train
+    from ego3rt.viz.report import write_report
+    from ego3rt.viz.visualize import visualize_checkpoint
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    world, synth_cfg = prepare_world(out, world_preset, world_overrides, fresh)
+    for split in (synth_cfg.train_split, synth_cfg.val_split):
+        if not world.splits.get(split):
+            raise UserError(f"--world {world_preset}: split '{split}' has no scenes (splits: {sorted(world.splits)})")
+    data = [f"data.dataroot={world.dataroot}", f"data.version={world.version}",
+            f"data.train_split={synth_cfg.train_split}", f"data.val_split={synth_cfg.val_split}"]
+    cfg = load_run_config(preset, data + list(overrides))
+    train_dir = out / "train"
+    resume = train_dir.is_dir() and any(train_dir.glob("*.safetensors")) and not fresh
+    _say(f"training the {preset} preset in {train_dir}" + (" (resuming)" if resume else ""))
+    start = time.perf_counter()
+    checkpoint = train(cfg, train_dir, resume=resume)
+    train_seconds = time.perf_counter() - start
+    _say(f"training done in {train_seconds / 60:.1f} min: {checkpoint}")
+
+    device = pick_device(cfg.train.device, 0)
+    split = cfg.data.val_split
+    _say(f"evaluating the trained model on {split} with the nuScenes DetectionEval")
+    model, cfg, state = load_trained_model(checkpoint, str(world.dataroot), device)
+    trained = evaluate_model(model, cfg, split, out / "eval", device, decoder_for(cfg) if cfg.model.det_head else None,
+                             extra={"checkpoint": str(checkpoint), "step": state["step"]})
+    _say("evaluating the same model untrained (the baseline)")
+    seed_everything(cfg.train.seed)
+    untrained_model = build_model(cfg).to(device).eval()
+    untrained = evaluate_model(untrained_model, cfg, split, out / "eval_untrained", device,
+                               decoder_for(cfg) if cfg.model.det_head else None, extra={"checkpoint": "untrained"})
+    del untrained_model
+
+    _say("drawing the pictures")
+    pictures = visualize_checkpoint(checkpoint, world.dataroot, out / "pictures", split=split, eval_dir=out / "eval")
+    summary = {
+        "split": split,
+        "train_minutes": round(train_seconds / 60, 2),
+        "device": str(device),
+        "torch_threads": torch.get_num_threads(),
+        **trained,
+        "untrained baseline": headline(untrained),
+    }
+    md, html = write_report(out, summary, list(pictures["pictures"].values()))
+    print(format_metrics(trained))
+    gained = headline(trained)
+    baseline = headline(untrained)
+    for key in ("mAP", "NDS", "mIoU"):
+        if key in gained:
+            _say(f"{key}: trained {gained[key]:.4f} vs untrained {baseline.get(key, float('nan')):.4f}")
+    _say(f"report: {md} (and {html})")
+    return md
