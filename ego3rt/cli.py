@@ -19,6 +19,7 @@ from ego3rt.errors import UserError
 
 # Subcommand name -> module. Keep in the order a user meets them.
 COMMANDS = {
+    "demo": "ego3rt.commands.demo",
     "config": "ego3rt.commands.config",
     "synth": "ego3rt.commands.synth",
     "index": "ego3rt.commands.index",
