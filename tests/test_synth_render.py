@@ -98,3 +98,15 @@ def test_lidar_points_counts_are_honest(nusc, tiny_world):
             agree += abs(inside - n) <= max(2, 0.1 * n)
     print(f"num_lidar_pts agrees with points_in_box: {agree}/{total}")
     assert total >= 10 and agree / total >= 0.9
+
+
+def test_map_table_semantic_prior(nusc):
+    """The map table's PNG is on at every ego pose and leaves room for the devkit's ego-centric crops."""
+    mask = nusc.map[0]["mask"]
+    for sd in nusc.sample_data:
+        x, y = nusc.get("ego_pose", sd["ego_pose_token"])["translation"][:2]
+        assert mask.is_on_mask(x, y)[0]
+        px, py = mask.to_pixel_coords(x, y)
+        rows, cols = mask.mask().shape
+        margin = 60.0 / mask.resolution  # render_ego_centric_map crops 40 m * sqrt(2) around the ego
+        assert margin < px[0] < cols - margin and margin < py[0] < rows - margin

@@ -151,10 +151,11 @@ def build_ground(town: Town, rng: np.random.Generator) -> Ground:
 
 def semantic_prior(ground: Ground) -> tuple[np.ndarray, float]:
     """The map table's PNG: 255 on drivable surface and walkways, rows from the top (north),
-    covering global [0, x_max] x [0, y_max] at RES, as ``nuscenes.utils.map_mask.MapMask`` reads it."""
+    covering global [0, x_max + 100 m] x [0, y_max + 100 m] at RES, as ``nuscenes.utils.map_mask.MapMask`` reads it."""
     labels = ground.labels
     rows, cols = labels.shape
     ox, oy = int(round(ground.origin[0] / RES)), int(round(ground.origin[1] / RES))
-    mask = np.zeros((oy + rows, ox + cols), dtype=np.uint8)
-    mask[oy:, ox:] = np.where(np.isin(labels, DRIVABLE_LABELS + (WALKWAY,)), 255, 0)
+    pad = int(100 / RES)  # 100 m beyond the town to the north and east: the devkit crops +-57 m around the ego
+    mask = np.zeros((oy + rows + pad, ox + cols + pad), dtype=np.uint8)
+    mask[oy:oy + rows, ox:ox + cols] = np.where(np.isin(labels, DRIVABLE_LABELS + (WALKWAY,)), 255, 0)
     return mask[::-1], RES
