@@ -11,7 +11,9 @@ from matplotlib.image import imread
 
 from ego3rt.errors import UserError
 from ego3rt.geometry.grid import BevGrid
-from ego3rt.viz.curves import draw_pr_curves, load_metric_data, render_pr_curves, render_training_curves, split_log
+from ego3rt.viz.curves import (
+    draw_pr_curves, group_sums, load_metric_data, render_pr_curves, render_training_curves, split_log,
+)
 from ego3rt.viz.stats import class_counts, location_heatmap, render_stats
 from ego3rt.viz.style import new_figure
 
@@ -20,7 +22,8 @@ def log_records() -> list[dict]:
     records = []
     for step in range(1, 31):
         records.append({"kind": "train", "step": step, "epoch": (step - 1) // 10, "lr": 1e-3 * step / 30,
-                        "loss": 3.0 / step, "heatmap": 2.0 / step, "box": 1.0 / step, "samples_per_s": 4.0 + step % 3})
+                        "loss": 3.5 / step, "det.car.heatmap": 2.0 / step, "det.car.box": 1.0 / step, "seg.walkway": 0.5 / step,
+                        "samples_per_s": 4.0 + step % 3, "grad_norm": 10.0})
         if step % 10 == 0:
             records.append({"kind": "eval", "step": step, "epoch": step // 10 - 1,
                             "detection": {"mAP": 0.01 * step, "NDS": 0.015 * step, "per_class": {"car": {"AP": 0.1}}},
@@ -31,7 +34,9 @@ def log_records() -> list[dict]:
 def test_split_log_series() -> None:
     train, evaluation = split_log(log_records())
     assert [s for s, _ in train["loss"]] == list(range(1, 31))
-    assert train["heatmap"][1] == (2, 1.0)
+    assert train["det.car.heatmap"][1] == (2, 1.0)
+    sums = group_sums({k: v for k, v in train.items() if k != "loss"})
+    assert sorted(sums) == ["det", "seg"] and sums["det"][2] == (3, pytest.approx(1.0))
     assert evaluation["detection.mAP"] == [(10, 0.1), (20, 0.2), (30, pytest.approx(0.3))]
     assert "segmentation.iou.walkway" not in evaluation  # NaN is left out, not plotted as a gap value
 
@@ -106,3 +111,35 @@ def test_stats_picture(tmp_path) -> None:
                         grid, size_px=(900, 400))
     image = imread(path)
     assert image.shape[:2] == (400, 900) and image[..., :3].std() > 0.05
+
+
+def test_write_metric_data_with_the_devkit(tiny_world, tmp_path) -> None:
+    """Ground-truth annotations as results: the devkit's metric details give car AP 1 and draw as PR curves."""
+    from nuscenes.eval.detection.utils import category_to_detection_name
+
+    from ego3rt.eval.devkit import open_nuscenes, split_sample_tokens
+    from ego3rt.viz.curves import write_metric_data
+
+    split = next(name for name in tiny_world.splits if name.endswith("val"))
+    nusc = open_nuscenes(tiny_world.dataroot, tiny_world.version)
+    results = {}
+    for token in split_sample_tokens(nusc, split):
+        boxes = []
+        for ann_token in nusc.get("sample", token)["anns"]:
+            ann = nusc.get("sample_annotation", ann_token)
+            name = category_to_detection_name(ann["category_name"])
+            if name is None or ann["num_lidar_pts"] + ann["num_radar_pts"] == 0:  # the devkit drops these from the GT
+                continue
+            attributes = [nusc.get("attribute", a)["name"] for a in ann["attribute_tokens"]]
+            boxes.append({"sample_token": token, "translation": ann["translation"], "size": ann["size"],
+                          "rotation": ann["rotation"], "velocity": [0.0, 0.0], "detection_name": name,
+                          "detection_score": 1.0, "attribute_name": attributes[0] if attributes else ""})
+        results[token] = boxes
+    results_path = tmp_path / "results.json"
+    results_path.write_text(json.dumps({"meta": {"use_camera": True, "use_lidar": False, "use_radar": False,
+                                                 "use_map": False, "use_external": False}, "results": results}))
+    eval_dir = write_metric_data(nusc, results_path, split, tmp_path / "eval")
+    metrics, md_list = load_metric_data(eval_dir)
+    assert metrics.get_label_ap("car", 2.0) == pytest.approx(1.0)
+    path = render_pr_curves(tmp_path / "pr.png", eval_dir, size_px=(1000, 500))
+    assert imread(path).shape[:2] == (500, 1000)

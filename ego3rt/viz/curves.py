@@ -51,21 +51,37 @@ def split_log(records: list[dict[str, Any]]) -> tuple[dict[str, list[tuple[int, 
     return train, evaluation
 
 
+def group_sums(series: dict[str, list[tuple[int, float]]]) -> dict[str, list[tuple[int, float]]]:
+    """Sum dotted named losses by their first part (``det.car.heatmap`` -> ``det``), step by step."""
+    groups: dict[str, dict[int, float]] = {}
+    for key, points in series.items():
+        if "." not in key:
+            continue
+        group = groups.setdefault(key.split(".")[0], {})
+        for step, value in points:
+            group[step] = group.get(step, 0.0) + value
+    return {name: sorted(values.items()) for name, values in groups.items()}
+
+
 @house_style
 def render_training_curves(path: str | Path, records: list[dict[str, Any]], title: str = "training",
-                           size_px: tuple[int, int] = (1200, 800)) -> Path:
-    """Write losses (log scale), learning rate, throughput and evaluation metrics against the step."""
+                           size_px: tuple[int, int] = (1500, 800)) -> Path:
+    """Write losses (log scale: the total with per-head sums, and every named loss), learning rate,
+    throughput, gradient norm and evaluation metrics against the step."""
     train, evaluation = split_log(records)
     if not train and not evaluation:
         raise UserError("log.jsonl: expected train or eval records with a step, found none")
     figure = new_figure(*size_px)
-    axes = [figure.add_subplot(2, 2, i + 1) for i in range(4)]
-    losses = {k: v for k, v in train.items() if k not in BOOKKEEPING}
+    axes = [figure.add_subplot(2, 3, i + 1) for i in range(6)]
+    named = {k: v for k, v in train.items() if k not in BOOKKEEPING and k != "loss"}
+    totals = {**({"loss": train["loss"]} if "loss" in train else {}), **group_sums(named)}
     panels = [
-        (axes[0], losses, "losses", True),
-        (axes[1], {k: train[k] for k in ("lr",) if k in train}, "learning rate", False),
-        (axes[2], {k: train[k] for k in ("samples_per_s",) if k in train}, "throughput (samples/s)", False),
-        (axes[3], {k: v for k, v in evaluation.items() if k.split(".")[-1] in CURVE_METRICS}, "evaluation", False),
+        (axes[0], totals, "loss (total and per-head sums)", True),
+        (axes[1], named, "named losses", True),
+        (axes[2], {k: train[k] for k in ("lr",) if k in train}, "learning rate", False),
+        (axes[3], {k: train[k] for k in ("samples_per_s",) if k in train}, "throughput (samples/s)", False),
+        (axes[4], {k: train[k] for k in ("grad_norm",) if k in train}, "gradient norm (before clipping)", True),
+        (axes[5], {k: v for k, v in evaluation.items() if k.split(".")[-1] in CURVE_METRICS}, "evaluation", False),
     ]
     for ax, series, name, log_scale in panels:
         for key, points in sorted(series.items(), key=lambda kv: (kv[0] != "loss", kv[0])):
@@ -78,11 +94,11 @@ def render_training_curves(path: str | Path, records: list[dict[str, Any]], titl
         ax.set_xlabel("step")
         ax.grid(alpha=0.3)
         if series:
-            ax.legend(fontsize=7, loc="best")
+            ax.legend(fontsize=6 if len(series) > 6 else 7, loc="best", ncol=2 if len(series) > 8 else 1)
         else:
             ax.text(0.5, 0.5, "not logged", transform=ax.transAxes, ha="center", va="center", color="grey")
     figure.suptitle(title)
-    figure.subplots_adjust(left=0.07, right=0.98, bottom=0.07, top=0.92, hspace=0.35, wspace=0.2)
+    figure.subplots_adjust(left=0.05, right=0.98, bottom=0.07, top=0.92, hspace=0.35, wspace=0.22)
     return save_figure(figure, path)
 
 
