@@ -53,6 +53,14 @@ def test_projection_matches_devkit_view_points(rig_file) -> None:
     for e, (a, b) in enumerate(BOX_EDGES):
         ours[a], ours[b] = segments[0, e, 0].numpy(), segments[0, e, 1].numpy()
     np.testing.assert_allclose(ours, devkit_pixels, atol=1e-3)
+    # What is drawn is those segments, in pixel coordinates of the image axes.
+    figure = new_figure(400, 225)
+    ax = figure.add_axes((0, 0, 1, 1))
+    h, w = cameras.image_size
+    draw_camera(ax, None, (h, w), intrinsics.float(), cameras.ego_from_cam[0, front], box.float(), torch.tensor([0]))
+    assert len(ax.lines) == 12
+    for line, (a, b) in zip(ax.lines, BOX_EDGES):
+        np.testing.assert_allclose(line.get_xydata(), devkit_pixels[[a, b]], atol=1e-2)
 
 
 def test_clip_segments_against_slow_reference() -> None:
