@@ -277,7 +277,7 @@ def test_photometric_steps_follow_mmdet() -> None:
 
     from ego3rt.data.images import photometric
 
-    image = torch.tensor([[[255, 128]], [[0, 128]], [[0, 128]]], dtype=torch.uint8)  # a red and a grey pixel
+    image = np.array([[[255, 0, 0], [128, 128, 128]]], dtype=np.uint8)  # h w 3: a red and a grey pixel
     cfg = SimpleNamespace(brightness=32.0, contrast=0.5, saturation=0.5, hue=18.0)
 
     class Draws(random.Random):
@@ -294,9 +294,26 @@ def test_photometric_steps_follow_mmdet() -> None:
             return b
 
     brighter = photometric(image, cfg, Draws([0.1, 0.9, 0.9, 0.9, 0.9]))  # brightness only (+32)
-    torch.testing.assert_close(brighter[:, 0, 1], torch.full((3,), 160.0))
-    hue = photometric(image, cfg, Draws([0.9, 0.9, 0.9, 0.1, 0.9]))  # hue only (+18 deg)
-    torch.testing.assert_close(hue[:, 0, 1], torch.full((3,), 128.0), atol=0.5, rtol=0)
-    r, g, b = hue[:, 0, 0].tolist()
+    np.testing.assert_allclose(brighter[0, 1], [160.0] * 3)
+    hue = photometric(image, cfg, Draws([0.9, 0.9, 0.9, 0.1, 0.9]))  # hue only (+18 deg), contrast last: no
+    np.testing.assert_allclose(hue[0, 1], [128.0] * 3, atol=0.5)
+    r, g, b = hue[0, 0].tolist()
     assert r == pytest.approx(255, abs=1) and b == pytest.approx(0, abs=1) and g == pytest.approx(255 * 18 / 60, abs=2)
-    assert hue.dtype == torch.float32 and (photometric(image, cfg, random.Random(3)) <= 255).all()
+    assert hue.dtype == np.float32
+    both = photometric(image, cfg, Draws([0.1, 0.1, 0.1, 0.9, 0.9]))  # brightness + 32 then contrast * 1.5, saturating
+    np.testing.assert_allclose(both[0, 1], [240.0] * 3)
+    np.testing.assert_allclose(both[0, 0], [255.0, 48.0, 48.0])
+    for seed in range(8):
+        out = photometric(image, cfg, random.Random(seed))
+        assert out.shape == image.shape and out.min() >= 0 and out.max() <= 255
+
+
+def test_normalize_into_equals_normalize() -> None:
+    from ego3rt.data.images import normalize, normalize_into
+
+    image = np.random.default_rng(0).integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    for style in ("caffe", "imagenet"):
+        out = torch.zeros(3, 8, 9)
+        normalize_into(out, image, style)
+        torch.testing.assert_close(out[:, :5, :7], normalize(torch.from_numpy(image).permute(2, 0, 1), style))
+        assert (out[:, 5:] == 0).all() and (out[:, :, 7:] == 0).all()

@@ -13,7 +13,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ego3rt.data.batch import Sample
-from ego3rt.data.images import normalize, pad_to, photometric, plan_geometry, read_image
+from ego3rt.data.images import normalize_into, photometric, plan_geometry, read_image
 from ego3rt.data.index import Index, load_index
 from ego3rt.errors import UserError
 from ego3rt.geometry.camera_rig import CameraRig
@@ -65,28 +65,28 @@ class NuScenesDataset(Dataset):
         """Sample i, raising UserError on bad input."""
         record = self.index.records[i]
         data = self.cfg.data
-        images, intrinsics, poses, size = [], [], [], None
-        for cam in record["images"]:
-            geometry = plan_geometry(cam["hw"], data, self.train)
-            image = geometry.apply(read_image(self.root / cam["filename"], cam["hw"]))  # 3 hc wc uint8
+        geometries = [plan_geometry(cam["hw"], data, self.train) for cam in record["images"]]
+        sizes = {g.padded_hw for g in geometries}
+        if len(sizes) != 1:
+            raise UserError(f"sample {record['token']}: its cameras give different input sizes {sorted(sizes)}")
+        size = sizes.pop()
+        images = torch.zeros(len(geometries), 3, *size)  # n 3 h w, zero padding on the right and bottom
+        for n, (cam, geometry) in enumerate(zip(record["images"], geometries)):
+            image = geometry.apply(read_image(self.root / cam["filename"], cam["hw"]))  # hc wc 3
             if self.train and data.photometric:
                 image = photometric(image, data)
-            images.append(pad_to(normalize(image, data.normalization), geometry.padded_hw))
-            intrinsics.append(geometry.intrinsics(cam["intrinsic"]))
-            poses.append(cam["bev_from_cam"])
-            if size is not None and size != geometry.padded_hw:
-                raise UserError(f"sample {record['token']}: cameras give different input sizes {size} and {geometry.padded_hw}")
-            size = geometry.padded_hw
-        n = len(images)
+            normalize_into(images[n], image, data.normalization)
+        intrinsics = [g.intrinsics(cam["intrinsic"]) for cam, g in zip(record["images"], geometries)]
+        poses = [cam["bev_from_cam"] for cam in record["images"]]
         cameras = CameraRig(
             intrinsics=torch.stack(intrinsics).float()[None],  # 1 n 3 3
             ego_from_cam=torch.stack(poses).float()[None],  # 1 n 4 4
             image_size=size,
-            valid=torch.ones(1, n, dtype=torch.bool),
+            valid=torch.ones(1, len(poses), dtype=torch.bool),
         )
         maps = self.index.map_of(i)
         return Sample(
-            images=torch.stack(images),  # n 3 h w
+            images=images,
             cameras=cameras,
             boxes=record["boxes"].float(),
             labels=record["labels"].clone(),

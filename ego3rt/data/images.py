@@ -6,8 +6,8 @@ Geometry (pixels as in :mod:`ego3rt.geometry`, continuous, centres at i + 0.5)::
     crop at (left, top):    u' = u - left          K'[0, 2] -= left, K'[1, 2] -= top
     pad right / bottom:     u' = u                 K' = K, only the image size grows
 
-Bilinear resizing with ``align_corners=False`` maps pixel centres exactly so, which is why the
-intrinsics, the image and the boxes stay consistent (tested by projecting a marker).
+Resizing that samples at pixel centres (OpenCV, or ``align_corners=False``) maps them exactly so,
+which is why the intrinsics, the image and the boxes stay consistent (tested by projecting a marker).
 """
 
 from __future__ import annotations
@@ -28,13 +28,13 @@ IMAGENET_RGB_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_RGB_STD = (0.229, 0.224, 0.225)
 
 
-def read_image(path: str | Path, expected_hw: tuple[int, int]) -> Tensor:
-    """(3, H, W) uint8 RGB; UserError naming the file if it is missing, corrupt or not expected_hw."""
+def read_image(path: str | Path, expected_hw: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) uint8 RGB; UserError naming the file if it is missing, corrupt or not expected_hw."""
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(path) as file:
-            image = np.array(file.convert("RGB"))
+            image = np.array(file.convert("RGB"))  # writable, for torch.from_numpy
     except FileNotFoundError:
         raise UserError(f"{path}: missing image file") from None
     except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as error:
@@ -42,7 +42,7 @@ def read_image(path: str | Path, expected_hw: tuple[int, int]) -> Tensor:
     if image.shape[:2] != tuple(expected_hw):
         h, w = image.shape[:2]
         raise UserError(f"{path}: image is {w}x{h}, expected {expected_hw[1]}x{expected_hw[0]} from its sample_data")
-    return torch.from_numpy(image).permute(2, 0, 1).contiguous()
+    return image
 
 
 @dataclass(frozen=True)
@@ -69,16 +69,22 @@ class ImageGeometry:
         out[..., 1, 2] -= self.top
         return out
 
-    def apply(self, image: Tensor) -> Tensor:
-        """(3, H0, W0) uint8 -> (3, Hc, Wc) uint8 resized and cropped (padding comes after normalisation)."""
-        import torchvision.transforms.v2.functional as TF
+    def apply(self, image: np.ndarray) -> np.ndarray:
+        """(H0, W0, 3) -> (Hc, Wc, 3) resized and cropped (a view when nothing is resized); padding comes later.
 
-        if tuple(image.shape[-2:]) != self.source_hw:
-            raise ValueError(f"image: expected (3, {self.source_hw[0]}, {self.source_hw[1]}), got {tuple(image.shape)}")
+        OpenCV's INTER_LINEAR / INTER_AREA sample at pixel centres (u' + 0.5 = sx (u + 0.5)), the
+        convention the intrinsics above assume; INTER_AREA (box filter) when shrinking.
+        """
+        import cv2
+
+        if image.shape[:2] != self.source_hw:
+            raise ValueError(f"image: expected ({self.source_hw[0]}, {self.source_hw[1]}, 3), got {image.shape}")
         if self.resized_hw != self.source_hw:
-            image = TF.resize(image, list(self.resized_hw), antialias=True)
+            shrink = self.resized_hw[0] <= self.source_hw[0] and self.resized_hw[1] <= self.source_hw[1]
+            interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+            image = cv2.resize(image, (self.resized_hw[1], self.resized_hw[0]), interpolation=interpolation)
         h, w = self.cropped_hw
-        return image[:, self.top:self.top + h, self.left:self.left + w]
+        return image[self.top:self.top + h, self.left:self.left + w]
 
 
 def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random.Random | None = None) -> ImageGeometry:
@@ -96,53 +102,82 @@ def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random
     return ImageGeometry(tuple(source_hw), resized, left, top, cropped, padded)
 
 
-def photometric(image: Tensor, data_cfg, rng: random.Random | None = None) -> Tensor:
-    """(3, H, W) uint8 RGB -> float32 RGB in [0, 255], distorted as mmdet's PhotoMetricDistortion.
+def photometric(image: np.ndarray, data_cfg, rng: random.Random | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 RGB -> RGB in [0, 255] (uint8, or float32 after the HSV steps), as mmdet's PhotoMetricDistortion.
 
     Each step with probability 1/2, in this order: brightness + U(-b, b); contrast * U(1 - c, 1 + c)
-    (before or after the colour steps, at random); in HSV (OpenCV): saturation * U(1 - s, 1 + s),
-    hue + U(-h, h) degrees (wrapping). Unlike mmdet the result is clipped to [0, 255].
-    The geometry is never touched.
+    (before or after the colour steps, at random); in HSV (OpenCV, float): saturation *
+    U(1 - s, 1 + s), hue + U(-h, h) degrees (wrapping). Unlike mmdet, values are clipped to
+    [0, 255] after each step. The geometry is never touched.
     """
     import cv2
 
     rng = rng or random
-    x = image.permute(1, 2, 0).numpy().astype(np.float32)  # h w 3
-    if rng.random() < 0.5:
-        x += rng.uniform(-data_cfg.brightness, data_cfg.brightness)
+    brightness = rng.uniform(-data_cfg.brightness, data_cfg.brightness) if rng.random() < 0.5 else 0.0
     contrast_first = rng.random() < 0.5
-
-    def contrast(a: np.ndarray) -> np.ndarray:
-        if rng.random() < 0.5:
-            a *= rng.uniform(1 - data_cfg.contrast, 1 + data_cfg.contrast)
-        return a
-
-    if contrast_first:
-        x = contrast(x)
+    alpha, beta = 1.0, brightness
+    if contrast_first and rng.random() < 0.5:
+        factor = rng.uniform(1 - data_cfg.contrast, 1 + data_cfg.contrast)
+        alpha, beta = factor, brightness * factor  # (x + b) * a in one saturating pass
+    x = cv2.convertScaleAbs(image, alpha=alpha, beta=beta) if (alpha, beta) != (1.0, 0.0) else image
     saturate, shift = rng.random() < 0.5, rng.random() < 0.5
     if saturate or shift:
-        hsv = cv2.cvtColor(np.clip(x, 0, 255), cv2.COLOR_RGB2HSV)  # h in [0, 360), s in [0, 1], v in [0, 255]
+        hsv = cv2.cvtColor(x.astype(np.float32), cv2.COLOR_RGB2HSV)  # h in [0, 360), s in [0, 1], v in [0, 255]
         if saturate:
-            hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(1 - data_cfg.saturation, 1 + data_cfg.saturation), 0, 1)
+            s = hsv[..., 1]
+            s *= rng.uniform(1 - data_cfg.saturation, 1 + data_cfg.saturation)
+            np.minimum(s, 1.0, out=s)
         if shift:
-            hsv[..., 0] = (hsv[..., 0] + rng.uniform(-data_cfg.hue, data_cfg.hue)) % 360
-        x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-    if not contrast_first:
-        x = contrast(x)
-    return torch.from_numpy(np.clip(x, 0, 255)).permute(2, 0, 1).contiguous()
+            h = hsv[..., 0]
+            h += rng.uniform(-data_cfg.hue, data_cfg.hue)
+            h[h >= 360] -= 360
+            h[h < 0] += 360
+        x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)  # within [0, 255] up to rounding
+        np.maximum(x, 0, out=x)
+        np.minimum(x, 255, out=x)
+    if not contrast_first and rng.random() < 0.5:
+        factor = rng.uniform(1 - data_cfg.contrast, 1 + data_cfg.contrast)
+        if x.dtype == np.uint8:
+            x = cv2.convertScaleAbs(x, alpha=factor)
+        else:
+            x *= factor
+            np.minimum(x, 255, out=x)
+    return x
+
+
+def _mean_std(style: str) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...], float]:
+    """(source RGB channel of each output channel, mean, std, input scale) of a normalisation style."""
+    if style == "caffe":
+        return (2, 1, 0), CAFFE_BGR_MEAN, (1.0, 1.0, 1.0), 1.0
+    if style == "imagenet":
+        return (0, 1, 2), IMAGENET_RGB_MEAN, IMAGENET_RGB_STD, 1.0 / 255.0
+    raise ValueError(f"style: expected 'caffe' or 'imagenet', got {style!r}")
 
 
 def normalize(images: Tensor, style: str) -> Tensor:
     """(..., 3, H, W) uint8 RGB -> float32: "caffe" BGR minus mean (std 1), or "imagenet" RGB / 255 standardised."""
-    x = images.float()
-    if style == "caffe":
-        mean = x.new_tensor(CAFFE_BGR_MEAN)[:, None, None]
-        return x.flip(-3) - mean
-    if style == "imagenet":
-        mean = x.new_tensor(IMAGENET_RGB_MEAN)[:, None, None]
-        std = x.new_tensor(IMAGENET_RGB_STD)[:, None, None]
-        return (x / 255.0 - mean) / std
-    raise ValueError(f"style: expected 'caffe' or 'imagenet', got {style!r}")
+    order, mean, std, scale = _mean_std(style)
+    x = images.float()[..., list(order), :, :] * scale
+    return (x - x.new_tensor(mean)[:, None, None]) / x.new_tensor(std)[:, None, None]
+
+
+def normalize_into(out: Tensor, image: np.ndarray, style: str) -> Tensor:
+    """Write (H, W, 3) RGB (uint8 or float) normalised into the top-left of ``out`` (3, Hp, Wp) float32; the rest is left as is.
+
+    The same values as :func:`normalize`, without intermediate full-size copies.
+    """
+    order, mean, std, scale = _mean_std(style)
+    h, w = image.shape[:2]
+    source = torch.from_numpy(np.ascontiguousarray(image))
+    for c, k in enumerate(order):
+        plane = out[c, :h, :w]
+        plane.copy_(source[..., k])
+        if scale != 1.0:
+            plane.mul_(scale)
+        plane.sub_(mean[c])
+        if std[c] != 1.0:
+            plane.div_(std[c])
+    return out
 
 
 def pad_to(images: Tensor, hw: tuple[int, int]) -> Tensor:
