@@ -113,15 +113,12 @@ def test_stats_picture(tmp_path) -> None:
     assert image.shape[:2] == (400, 900) and image[..., :3].std() > 0.05
 
 
-def test_write_metric_data_with_the_devkit(tiny_world, tmp_path) -> None:
-    """Ground-truth annotations as results: the devkit's metric details give car AP 1 and draw as PR curves."""
+def ground_truth_results(nusc, split: str) -> dict:
+    """The split's annotations (those the devkit keeps) as a results file's content, score 1."""
     from nuscenes.eval.detection.utils import category_to_detection_name
 
-    from ego3rt.eval.devkit import open_nuscenes, split_sample_tokens
-    from ego3rt.viz.curves import write_metric_data
+    from ego3rt.eval.devkit import split_sample_tokens
 
-    split = next(name for name in tiny_world.splits if name.endswith("val"))
-    nusc = open_nuscenes(tiny_world.dataroot, tiny_world.version)
     results = {}
     for token in split_sample_tokens(nusc, split):
         boxes = []
@@ -135,11 +132,32 @@ def test_write_metric_data_with_the_devkit(tiny_world, tmp_path) -> None:
                           "rotation": ann["rotation"], "velocity": [0.0, 0.0], "detection_name": name,
                           "detection_score": 1.0, "attribute_name": attributes[0] if attributes else ""})
         results[token] = boxes
-    results_path = tmp_path / "results.json"
-    results_path.write_text(json.dumps({"meta": {"use_camera": True, "use_lidar": False, "use_radar": False,
-                                                 "use_map": False, "use_external": False}, "results": results}))
-    eval_dir = write_metric_data(nusc, results_path, split, tmp_path / "eval")
-    metrics, md_list = load_metric_data(eval_dir)
+    meta = {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False}
+    return {"meta": meta, "results": results}
+
+
+def test_write_metric_data_with_the_devkit(tiny_world, tmp_path) -> None:
+    """Ground-truth annotations as results: the devkit's metric details give car AP 1 and draw as PR curves."""
+    from types import SimpleNamespace
+
+    from ego3rt.eval.devkit import open_nuscenes
+    from ego3rt.viz.visualize import metric_details
+
+    split = next(name for name in tiny_world.splits if name.endswith("val"))
+    nusc = open_nuscenes(tiny_world.dataroot, tiny_world.version)
+    cfg = SimpleNamespace(data=SimpleNamespace(dataroot=str(tiny_world.dataroot), version=tiny_world.version))
+    eval_dir = tmp_path / "eval"
+    eval_dir.mkdir()
+    with pytest.raises(UserError, match="neither metrics_details.json nor results.json"):
+        metric_details(eval_dir, cfg, split, tmp_path / "scratch")
+    content = ground_truth_results(nusc, split)
+    (eval_dir / "results.json").write_text(json.dumps({**content, "results": {k: [] for k in content["results"]}}))
+    assert metric_details(eval_dir, cfg, split, tmp_path / "scratch") is None  # no boxes: nothing to score
+    (eval_dir / "results.json").write_text(json.dumps(content))
+    details = metric_details(eval_dir, cfg, split, tmp_path / "scratch")
+    assert details == tmp_path / "scratch"
+    metrics, md_list = load_metric_data(details)
     assert metrics.get_label_ap("car", 2.0) == pytest.approx(1.0)
-    path = render_pr_curves(tmp_path / "pr.png", eval_dir, size_px=(1000, 500))
+    path = render_pr_curves(tmp_path / "pr.png", details, size_px=(1000, 500))
     assert imread(path).shape[:2] == (500, 1000)
+    assert metric_details(details, cfg, split, tmp_path / "unused") == details  # details present: used as they are

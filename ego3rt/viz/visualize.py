@@ -52,13 +52,14 @@ def visualize_checkpoint(checkpoint: str | Path, data: str | Path, out: str | Pa
     )
     if stats:
         written.append(split_statistics(out / "stats.png", cfg, split))
+    details = metric_details(eval_dir, cfg, split, out / "devkit_metrics") if eval_dir is not None else None
     run_dir = run_dir_of(Path(state["path"]))
     if run_dir is not None:
-        written += run_pictures(run_dir, eval_dir, out_dir=out)
-    elif eval_dir is not None:
+        written += run_pictures(run_dir, details, out_dir=out)
+    elif details is not None:
         from ego3rt.viz.curves import render_pr_curves
 
-        written.append(render_pr_curves(out / "pr_curves.png", eval_dir))
+        written.append(render_pr_curves(out / "pr_curves.png", details))
     return {"sample": batch.sample_tokens[0], "index": position, "split": split, "step": state["step"],
             "pictures": {path.stem: path for path in written}}
 
@@ -75,6 +76,28 @@ def sample_position(dataset: Any, token: str | None, index: int, split: str) -> 
     if not 0 <= index < len(dataset):
         raise UserError(f"--index {index}: expected 0..{len(dataset) - 1} (split {split} has {len(dataset)} samples)")
     return index
+
+
+def metric_details(eval_dir: str | Path, cfg: Any, split: str, scratch: Path) -> Path | None:
+    """The folder holding the devkit's metric details of the evaluation in ``eval_dir``.
+
+    ``eval_dir`` itself when it has ``metrics_details.json``; else, when it has a ``results.json``
+    with at least one box, the devkit re-scores it into ``scratch``; else None (no PR curves).
+    """
+    import json
+
+    from ego3rt.eval.devkit import open_nuscenes
+    from ego3rt.viz.curves import write_metric_data
+
+    eval_dir = Path(eval_dir)
+    if (eval_dir / "metrics_details.json").is_file():
+        return eval_dir
+    results = eval_dir / "results.json"
+    if not results.is_file():
+        raise UserError(f"--eval-dir {eval_dir}: has neither metrics_details.json nor results.json")
+    if not any(json.loads(results.read_text()).get("results", {}).values()):
+        return None  # no boxes at all: the devkit cannot score it, and there is no curve to draw
+    return write_metric_data(open_nuscenes(cfg.data.dataroot, cfg.data.version), results, split, scratch)
 
 
 def split_statistics(path: Path, cfg: Any, split: str) -> Path:
