@@ -155,6 +155,7 @@ def build_town(rng: np.random.Generator, blocks: tuple[int, int]) -> Town:
     ox, oy = TOWN_ORIGIN
     lanes_v = [2 if (i in (0, nx) or rng.random() < 0.5) else 1 for i in range(nx + 1)]
     lanes_h = [2 if (j in (0, ny) or rng.random() < 0.5) else 1 for j in range(ny + 1)]
+    lanes_v[int(rng.integers(1, nx))] = lanes_h[int(rng.integers(1, ny))] = 2  # an inner avenue each way
     xs = _positions(rng, nx + 1, lanes_v, ox)
     ys = _positions(rng, ny + 1, lanes_h, oy)
     x_lo, x_hi = xs[0] - lanes_v[0] * LANE_WIDTH, xs[-1] + lanes_v[-1] * LANE_WIDTH
@@ -190,6 +191,15 @@ def build_town(rng: np.random.Generator, blocks: tuple[int, int]) -> Town:
                 slots += _slots(lot)
             else:
                 buildings += _lots(rng, interior)
+    # Beyond the border roads: a walkway and a row of buildings, so that every street is lined.
+    depth = 16.0
+    for road in (vertical[0], vertical[-1], horizontal[0], horizontal[-1]):
+        outward = -1.0 if road in (vertical[0], horizontal[0]) else 1.0
+        kerb = road.centre + outward * road.half_width
+        walk = sorted((kerb, kerb + outward * WALKWAY_WIDTH))
+        lots = sorted((kerb + outward * WALKWAY_WIDTH, kerb + outward * (WALKWAY_WIDTH + depth)))
+        walkways.append(road.rect_between(road.start, road.end, *walk))
+        buildings += _lots(rng, road.rect_between(road.start, road.end, *lots))
     return Town(
         roads=tuple(roads),
         segments=tuple(segments),

@@ -149,10 +149,16 @@ def _lane_traffic(out: AgentList, road: Road, seg: Segment, direction: int, lane
             s += lwh[0] + float(rng.uniform(1.0, 12.0)) / density
 
 
+def _border_centres(town: Town, axis: int) -> tuple[float, float]:
+    centres = [r.centre for r in town.roads if r.axis == axis]
+    return min(centres), max(centres)
+
+
 def build_scene(town: Town, rng: np.random.Generator, samples: int, density: float = 1.0) -> SceneSpec:
     duration = (samples - 1) * KEY_FRAME_PERIOD
     wide = [i for i, r in enumerate(town.roads) if r.lanes == 2]
-    ri = int(rng.choice(wide))
+    inner = [i for i in wide if town.roads[i].centre not in _border_centres(town, town.roads[i].axis)]
+    ri = int(rng.choice(inner if inner and rng.random() < 0.8 else wide))
     road = town.roads[ri]
     direction, lane = int(rng.choice([1, -1])), int(rng.integers(2))
     speed = float(rng.uniform(4.0, 10.0))
