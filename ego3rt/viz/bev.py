@@ -25,7 +25,9 @@ from torch import Tensor
 from ego3rt.classes import DETECTION_CLASSES, MAP_CLASSES
 from ego3rt.geometry.boxes import box_corners
 from ego3rt.geometry.grid import BevGrid
-from ego3rt.viz.style import EGO_COLOUR, GT_COLOUR, MAP_COLOURS, class_colour, composite_map, new_figure, save_figure, house_style
+from ego3rt.viz.style import (
+    EGO_COLOUR, GT_COLOUR, MAP_COLOURS, class_colour, composite_map, house_style, new_figure, save_figure,
+)
 
 FOOTPRINT = [0, 1, 5, 4]  # top-face corners in devkit order: front-left, front-right, back-right, back-left
 EGO_SIZE = (4.08, 1.73)  # length, width (m) of the nuScenes Renault Zoe, for the ego marker

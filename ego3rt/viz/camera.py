@@ -19,7 +19,7 @@ from torch import Tensor
 from ego3rt.geometry.boxes import box_corners
 from ego3rt.geometry.camera_rig import CameraRig
 from ego3rt.geometry.transforms import rigid_inverse, transform_points
-from ego3rt.viz.style import GT_COLOUR, class_colour, new_figure, save_figure, house_style
+from ego3rt.viz.style import GT_COLOUR, class_colour, house_style, new_figure, save_figure
 
 # The 12 edges between corners in devkit order: front face 0-3, back face 4-7, then the four sides.
 BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
@@ -56,7 +56,8 @@ def project_box_edges(boxes: Tensor, intrinsics: Tensor, cam_from_ego: Tensor,
     returns segments (K, 12, 2, 2) as [edge, end, (u, v)] and keep (K, 12) bool (False: behind the camera).
     """
     if intrinsics.shape != (3, 3) or cam_from_ego.shape != (4, 4):
-        raise ValueError(f"intrinsics, cam_from_ego: expected (3, 3) and (4, 4), got {tuple(intrinsics.shape)}, {tuple(cam_from_ego.shape)}")
+        raise ValueError(f"intrinsics, cam_from_ego: expected (3, 3) and (4, 4), "
+                         f"got {tuple(intrinsics.shape)}, {tuple(cam_from_ego.shape)}")
     corners_cam = transform_points(cam_from_ego.double(), box_corners(boxes.double()))  # k 8 3
     edges = torch.tensor(BOX_EDGES)
     start, end, keep = clip_segments(corners_cam[:, edges[:, 0]], corners_cam[:, edges[:, 1]], near)  # k 12 3

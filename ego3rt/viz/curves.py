@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 
 from ego3rt.classes import DETECTION_CLASSES
 from ego3rt.errors import UserError
-from ego3rt.viz.style import new_figure, save_figure, house_style
+from ego3rt.viz.style import house_style, new_figure, save_figure
 
 BOOKKEEPING = ("kind", "step", "epoch", "lr", "samples_per_s", "grad_norm")
 # Evaluation metrics worth a curve (matched on the last dotted part of the flattened key).

@@ -26,7 +26,7 @@ from torch import Tensor
 
 from ego3rt.geometry.grid import BevGrid, PolarGrid, polar_to_bev
 from ego3rt.viz.bev import draw_bev_boxes, draw_bev_image, draw_ego
-from ego3rt.viz.style import new_figure, save_figure, house_style
+from ego3rt.viz.style import house_style, new_figure, save_figure
 
 
 def channel_mean(features: Tensor) -> Tensor:

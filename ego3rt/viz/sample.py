@@ -40,7 +40,8 @@ def render_sample(out_dir: str | Path, cfg: Any, batch: Any, index: int = 0, *, 
         keep = _field(detections, "scores").cpu() >= score_threshold
         boxes, labels = _field(detections, "boxes").cpu()[keep], _field(detections, "labels").cpu()[keep]
     if seg_logits is not None:
-        map_probabilities, map_name = torch.sigmoid(seg_logits.detach().float().cpu()), "predicted map"
+        map_probabilities = torch.sigmoid(seg_logits.detach().float().cpu())
+        map_name = "predicted map (opacity = probability)"
     else:
         map_probabilities, map_name = gt_maps, "ground-truth map (the model has no map head)"
     written = []

@@ -21,7 +21,7 @@ from ego3rt.geometry.grid import BevGrid
 from ego3rt.geometry.nuscenes_poses import global_from_bev
 from ego3rt.geometry.transforms import rigid_inverse, transform_points
 from ego3rt.viz.bev import draw_bev_image, draw_ego
-from ego3rt.viz.style import CLASS_COLOURS, new_figure, save_figure, house_style
+from ego3rt.viz.style import CLASS_COLOURS, house_style, new_figure, save_figure
 
 
 def object_locations(nusc: Any, sample_tokens: list[str]) -> tuple[Tensor, Tensor]:
