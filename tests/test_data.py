@@ -317,3 +317,38 @@ def test_normalize_into_equals_normalize() -> None:
         normalize_into(out, image, style)
         torch.testing.assert_close(out[:, :5, :7], normalize(torch.from_numpy(image).permute(2, 0, 1), style))
         assert (out[:, 5:] == 0).all() and (out[:, :, 7:] == 0).all()
+
+
+def test_workers_are_seeded_so_training_batches_repeat(world: Path) -> None:
+    """Same seed, same photometric draws in the workers; another seed, other draws."""
+    cfg = handmade_config(world)
+
+    def images(seed: int) -> list[torch.Tensor]:
+        return [b.images for b in build_loader(cfg, "hm_train", train=True, batch_size=1, workers=1, seed=seed)]
+
+    first, again, other = images(5), images(5), images(6)
+    assert all(torch.equal(a, b) for a, b in zip(first, again))
+    assert not all(torch.equal(a, b) for a, b in zip(first, other))
+
+
+def test_distributed_sampler_under_an_initialised_group(world: Path) -> None:
+    import socket
+
+    import torch.distributed as dist
+    from torch.utils.data import DistributedSampler
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=0, world_size=1)
+    try:
+        loader = build_loader(handmade_config(world), "hm_train", train=True, batch_size=1, workers=0, distributed=True)
+        assert isinstance(loader.sampler, DistributedSampler)
+        loader.sampler.set_epoch(1)
+        assert sorted(t for b in loader for t in b.sample_tokens) == ["s00", "s01"]
+    finally:
+        dist.destroy_process_group()
+    from ego3rt.errors import UserError
+
+    with pytest.raises(UserError, match="not initialised"):
+        build_loader(handmade_config(world), "hm_train", train=True, batch_size=1, distributed=True)
