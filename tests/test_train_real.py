@@ -64,3 +64,52 @@ def test_mode_without_its_head_is_refused(world: Path, tmp_path: Path) -> None:
     cfg = load_run_config("tiny", [*SMALL, f"data.dataroot={world}", "train.mode=joint", "train.max_steps=1"])
     with pytest.raises(UserError, match="train.mode 'joint': needs a segmentation head"):
         train(cfg, tmp_path)
+
+
+@pytest.mark.slow
+def test_overfits_one_batch_to_devkit_map_near_one(world: Path, tmp_path: Path) -> None:
+    """Both samples of the hand-made training scene as one batch, every step; then the devkit on that split."""
+    cfg = load_run_config("tiny", [*OVERRIDES, f"data.dataroot={world}", "data.val_split=hm_train", "data.photometric=false",
+                                   "train.augment.enabled=false", "train.batch_size=2", "train.workers=0",
+                                   "train.progress=false", "train.log_every=10", "train.warmup_steps=5", "train.lr=2e-3",
+                                   "train.min_lr=2e-4", f"train.max_steps={OVERFIT_STEPS}", f"train.eval_every={OVERFIT_STEPS}"])
+    best = train(cfg, tmp_path)
+    metrics = load_checkpoint(best)[1]["metrics"]
+    assert metrics["mAP"] > 0.9, metrics
+    records = [r for r in read_log(tmp_path / "log.jsonl") if r["kind"] == "train"]
+    assert records[-1]["loss"] < 0.2 * records[0]["loss"]
+
+
+OVERFIT_STEPS = 150
+
+
+@pytest.mark.slow
+def test_torchrun_module_two_gloo_processes_match_one(world: Path, tmp_path: Path) -> None:
+    """`torchrun --nproc_per_node=2 -m ego3rt train` (2 x 1 sample per step) == one process accumulating 2 x 1.
+
+    The hand-made training split has 2 samples, so every step of both runs sees both of them. The
+    world is fresh, so both ranks also meet an unbuilt index cache (rank 0 builds it first).
+    """
+    import os
+    import subprocess
+    import sys
+
+    sets = sum((["--set", s] for s in [*SMALL, "data.photometric=false", "train.augment.enabled=false",
+                                       "train.max_steps=3", "train.eval_every=0"]), [])
+    common = ["train", "--config", "tiny", "--data", str(world), *sets]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    two = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "ego3rt",
+           *common, "--out", str(tmp_path / "two")]
+    one = [sys.executable, "-m", "ego3rt", *common, "--set", "train.accumulate=2", "--out", str(tmp_path / "one")]
+    for command in (two, one):
+        done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, "\n".join(line for line in done.stderr.splitlines() if "error" in line.lower())[:3000]
+    a = load_checkpoint(tmp_path / "two", prefer="last")[1]
+    b = load_checkpoint(tmp_path / "one", prefer="last")[1]
+    assert a["step"] == b["step"] == 3
+    # Parameters agree; BatchNorm running statistics cannot (accumulation updates them twice per step).
+    learned = [k for k in a["model"] if not k.endswith(("running_mean", "running_var", "num_batches_tracked"))]
+    assert all(torch.allclose(a["model"][k], b["model"][k], atol=1e-5, rtol=1e-4) for k in learned)
+    logs = [[r[key] for r in read_log(tmp_path / run / "log.jsonl") if r["kind"] == "train" for key in ("loss", "grad_norm")]
+            for run in ("two", "one")]
+    assert len(logs[0]) == 6 and logs[0] == pytest.approx(logs[1], rel=1e-5)  # rank-averaged losses

@@ -76,7 +76,11 @@ class _Trainer:
         if saved is not None:
             model.load_state_dict(saved["model"])
         self.model = wrap_model(model.to(info.device), info, tc.sync_bn)
+        if not info.is_main:  # rank 0 first: it may build caches (the data index) the others then read
+            barrier(info)
         self.loader = self.parts.build_loader(self.cfg, self.cfg.data.train_split, True, tc.batch_size, tc.workers, info.enabled)
+        if info.is_main:
+            barrier(info)
         self.micro_per_epoch = len(self.loader)
         if self.micro_per_epoch == 0:
             raise UserError(f"data: split '{self.cfg.data.train_split}' gives no training batches of {tc.batch_size}")

@@ -108,21 +108,10 @@ class Ego3rtLosses:
         return terms
 
 
-def evaluate(model: nn.Module, cfg: Any, info: DistInfo, run_dir: Path, step: int) -> dict[str, float] | None:
-    """Official metrics on the validation split (every rank infers its share; rank 0 scores)."""
-    from ego3rt.eval.model_io import decoder_for
-    from ego3rt.eval.pipeline import evaluate_model, headline
-
-    decode = decoder_for(cfg) if cfg.train.mode in DET_MODES else None
-    out_dir = Path(run_dir) / "eval" / f"step_{step:08d}"
-    metrics = evaluate_model(model, cfg, cfg.data.val_split, out_dir, info.device, decode, info, extra={"step": step})
-    return None if metrics is None else headline(metrics)
-
-
 def ego3rt_parts() -> TrainParts:
     """The real model, data, losses and evaluation of ego3rt."""
     from ego3rt.data import build_loader
-    from ego3rt.eval.pipeline import score
+    from ego3rt.eval.pipeline import evaluate_for_training, score
     from ego3rt.model import build_model
 
     def loader(cfg: Any, split: str, train: bool, batch_size: int, workers: int, distributed: bool) -> Any:
@@ -130,4 +119,4 @@ def ego3rt_parts() -> TrainParts:
 
     return TrainParts(build_model=build_model, build_loader=loader, losses=Ego3rtLosses(),
                       backbone_parameters=lambda model: model.backbone_parameters(), freeze=freeze,
-                      evaluate=evaluate, score=score, train_mode=train_mode)
+                      evaluate=evaluate_for_training, score=score, train_mode=train_mode)
