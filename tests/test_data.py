@@ -352,3 +352,24 @@ def test_distributed_sampler_under_an_initialised_group(world: Path) -> None:
 
     with pytest.raises(UserError, match="not initialised"):
         build_loader(handmade_config(world), "hm_train", train=True, batch_size=1, distributed=True)
+
+
+def test_map_targets_in_worker_processes_equal_the_serial_ones(world: Path) -> None:
+    from ego3rt.data.index import _rasterise_all
+    from ego3rt.data.tables import open_map
+
+    cfg = handmade_config(world)
+    record = NuScenesDataset(cfg, "hm_train", train=False).records[0]
+    apis = {LOCATION: open_map(world, LOCATION, record["log_token"])}
+    pose = record["global_from_bev"].numpy()
+    jobs = []
+    for k in range(64):  # the ego moving along a line, turning
+        moved = pose.copy()
+        moved[:2, 3] += [0.3 * k, -0.2 * k]
+        c, s = np.cos(0.02 * k), np.sin(0.02 * k)
+        moved[:2, :2] = moved[:2, :2] @ np.array([[c, -s], [s, c]])
+        jobs.append((LOCATION, moved))
+    serial = list(_rasterise_all(apis, jobs, cfg.grid.seg, workers=1))
+    parallel = list(_rasterise_all(apis, jobs, cfg.grid.seg, workers=2))
+    assert len(parallel) == 64 and all(np.array_equal(a, b) for a, b in zip(serial, parallel))
+    assert len({a.tobytes() for a in serial}) > 32  # the poses really differ

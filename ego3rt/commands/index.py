@@ -15,6 +15,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="split name (built-in or from <version>/splits.json; repeatable); default: data.train_split and data.val_split")
     add_config_arguments(parser)
     parser.add_argument("--rebuild", action="store_true", help="rebuild even when a valid cached index exists")
+    parser.add_argument("--workers", type=int, default=None, metavar="N", help="processes rasterising map targets (default data.index_workers)")
     parser.add_argument("--skip-bad", action="store_true", help="leave out samples with bad input (warned and counted) instead of failing")
 
 
@@ -22,7 +23,8 @@ def run(args: argparse.Namespace) -> int:
     from ego3rt.config import load_run_config
     from ego3rt.data.index import load_index
 
-    cfg = load_run_config(args.config, [*args.overrides, f"data.dataroot={args.data}"])
+    extra = [f"data.index_workers={args.workers}"] if args.workers is not None else []
+    cfg = load_run_config(args.config, [*args.overrides, f"data.dataroot={args.data}", *extra])
     splits = args.split or [cfg.data.train_split, cfg.data.val_split]
     for split in splits:
         index = load_index(cfg, split, skip_bad=args.skip_bad or cfg.data.skip_bad, rebuild=args.rebuild)

@@ -47,6 +47,8 @@ class DataConfig:
     maps: bool = True
     # Index cache folder; "" means $EGO3RT_CACHE, else <dataroot>/.ego3rt_cache.
     cache_dir: str = ""
+    # Processes rasterising map targets while building the index (0: one per CPU, at most 16).
+    index_workers: int = 0
     # Skip samples with bad input (with a warning and a count) instead of raising.
     skip_bad: bool = False
 

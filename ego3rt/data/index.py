@@ -110,6 +110,33 @@ def _load(path: Path, expected: str) -> Index | None:
     return Index(data["records"], maps, tuple(data["map_hw"]), path, list(data["skipped"]), built=False)
 
 
+_POOL_STATE: dict[str, Any] = {}  # what forked map workers inherit: {"maps": {location: NuScenesMap}, "grid": BevGrid}
+
+
+def _rasterise(job: tuple[str, np.ndarray]) -> np.ndarray:
+    location, pose = job
+    return np.packbits(map_targets(_POOL_STATE["maps"][location], pose, _POOL_STATE["grid"]), axis=-1)
+
+
+def _rasterise_all(map_apis: dict, jobs: list[tuple[str, np.ndarray]], grid, workers: int):
+    """Packed map masks of every (location, global_from_bev) job, in order; in forked processes when many."""
+    import multiprocessing
+
+    from tqdm import tqdm
+
+    workers = workers or min(16, os.cpu_count() or 1)
+    _POOL_STATE.update(maps=map_apis, grid=grid)
+    progress = dict(total=len(jobs), desc="map targets", disable=len(jobs) < 200, leave=False)
+    try:
+        if workers <= 1 or len(jobs) < 64 or "fork" not in multiprocessing.get_all_start_methods():
+            yield from tqdm(map(_rasterise, jobs), **progress)
+            return
+        with multiprocessing.get_context("fork").Pool(workers) as pool:
+            yield from tqdm(pool.imap(_rasterise, jobs, chunksize=4), **progress)
+    finally:
+        _POOL_STATE.clear()
+
+
 def build_index(cfg, split: str, skip_bad: bool = False) -> Index:
     """Read every sample of ``split`` with the devkit, rasterise the maps, and write the cache folder."""
     from tqdm import tqdm
@@ -148,12 +175,8 @@ def build_index(cfg, split: str, skip_bad: bool = False) -> Index:
     for token in tqdm(tokens, desc=f"index {split}", disable=len(tokens) < 200, leave=False):
         try:
             record = sample_record(nusc, token, cfg.data.cameras, cfg.grid.det)
-            if maps is not None:
-                key = record["location"]
-                if key not in map_apis:
-                    map_apis[key] = open_map(root, key, record["log_token"])
-                mask = map_targets(map_apis[key], record["global_from_bev"].numpy(), grid)
-                maps[len(records)] = np.packbits(mask, axis=-1)
+            if maps is not None and record["location"] not in map_apis:
+                map_apis[record["location"]] = open_map(root, record["location"], record["log_token"])
         except UserError as error:
             if not skip_bad:
                 shutil.rmtree(tmp, ignore_errors=True)
@@ -161,6 +184,10 @@ def build_index(cfg, split: str, skip_bad: bool = False) -> Index:
             skipped.append(str(error))
             continue
         records.append(record)
+    if maps is not None:
+        jobs = [(r["location"], r["global_from_bev"].numpy()) for r in records]
+        for i, packed in enumerate(_rasterise_all(map_apis, jobs, grid, cfg.data.index_workers)):
+            maps[i] = packed
     if maps is not None:
         maps.flush()
         del maps

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
 from pathlib import Path
@@ -81,8 +82,13 @@ def open_map(dataroot: str | Path, location: str, log_token: str):
     if not path.is_file():
         raise UserError(f"{path}: missing map file for log {log_token} (location '{location}')")
     try:
-        return NuScenesMap(dataroot=str(dataroot), map_name=location)
+        nusc_map = NuScenesMap(dataroot=str(dataroot), map_name=location)
     except json.JSONDecodeError as error:
         raise UserError(f"{path}: not valid JSON ({error.msg} at line {error.lineno})") from None
     except (KeyError, AssertionError, TypeError) as error:
         raise UserError(f"{path}: not a map expansion file ({type(error).__name__}: {error})") from None
+    # The devkit rebuilds every polygon and line from its nodes on every query; memoise them on
+    # this instance (same shapely objects, built once), which makes indexing a real map much faster.
+    nusc_map.extract_polygon = functools.lru_cache(maxsize=None)(nusc_map.extract_polygon)
+    nusc_map.extract_line = functools.lru_cache(maxsize=None)(nusc_map.extract_line)
+    return nusc_map
