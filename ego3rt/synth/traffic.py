@@ -173,9 +173,10 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
     out.add("car", ego.start, ego.yaw, ego.speed, "vehicle.moving", np.array(EGO_LWH) + [2.0, 0.6, 0.0])
     seg = _segment_at(town, ri, s_mid)
     _works(out, road, seg, s_mid + direction * float(rng.uniform(4.0, 14.0)), -direction)
-    # A truck pulling a trailer, oncoming in the inner lane, passing the ego mid-scene.
+    # A truck pulling a trailer, oncoming in the inner lane, that has just passed the ego (so it
+    # never hides the road works ahead).
     convoy_speed = float(rng.uniform(5.0, 9.0))
-    s_next = s_mid + direction * convoy_speed * duration / 2 + float(rng.uniform(-10, 10))
+    s_next = s_start - direction * float(rng.uniform(21.0, 28.0))
     previous = 0.0
     for name, gap in (("truck", 0.0), ("trailer", 0.6)):
         lwh = out.size(name)
@@ -185,6 +186,9 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
     # A bus in the ego's other lane, a little ahead, at about the ego's speed.
     s_bus = s_start + direction * float(rng.uniform(10.0, 22.0))
     out.add("bus", _lane_xy(road, s_bus, direction, 1 - lane), ego.yaw, speed * float(rng.uniform(0.85, 1.1)), "vehicle.moving")
+    # A motorcyclist in the ego's other lane, catching up from behind.
+    out.add("motorcycle", _lane_xy(road, s_start - direction * float(rng.uniform(8.0, 16.0)), direction, 1 - lane), ego.yaw,
+            speed * float(rng.uniform(1.0, 1.2)), "cycle.with_rider", out.size("motorcycle", h=1.6))
     # A cyclist riding on the walkway, parked cycles by the kerb, people on both walkways.
     side = int(rng.choice([1, -1]))
     across = np.sign(road.lane_offset(side, 1)) * (road.half_width + 0.6)
