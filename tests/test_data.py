@@ -100,11 +100,6 @@ def test_boxes_are_filtered_and_labelled_as_the_devkit(world: Path) -> None:
     torch.testing.assert_close(velocity[1], torch.zeros(2), atol=1e-5, rtol=0)
 
 
-def _inside_distance(geometry, x: float, y: float) -> tuple[bool, float]:
-    p = Point(x, y)
-    return geometry.contains(p), geometry.exterior.distance(p) if hasattr(geometry, "exterior") else geometry.distance(p)
-
-
 def test_map_targets_equal_get_map_mask_and_the_drawn_geometry(world: Path) -> None:
     from nuscenes.map_expansion.map_api import NuScenesMap
 

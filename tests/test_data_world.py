@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image, ImageDraw
+from PIL import Image
 
 from ego3rt.geometry.rig_file import load_rig
 from ego3rt.geometry.transforms import make_transform, matrix_from_yaw, quaternion_from_matrix
