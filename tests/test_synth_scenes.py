@@ -1,0 +1,55 @@
+"""What the scenes contain: every class near the ego with lidar points, attributes that agree with motion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ego3rt.classes import ATTRIBUTES, DETECTION_CLASSES
+from ego3rt.synth import SynthWorld, load_synth_config
+from ego3rt.synth.lidar import scan
+from ego3rt.synth.world import calibration_matrix
+
+# nuScenes detection_cvpr_2019 class ranges (m)
+CLASS_RANGE = {"car": 50, "truck": 50, "bus": 50, "trailer": 50, "construction_vehicle": 50, "pedestrian": 40,
+               "motorcycle": 40, "bicycle": 40, "traffic_cone": 30, "barrier": 30}
+
+
+@pytest.mark.parametrize("seed", [3, 7])
+def test_every_scene_has_all_classes_with_points_in_range(seed):
+    world = SynthWorld(load_synth_config("tiny", [f"seed={seed}"]))
+    for scene in range(world.cfg.scenes):
+        agents = world.scene(scene).agents
+        names = agents.class_names()
+        found = set()
+        for k in range(world.cfg.samples_per_scene):
+            pose = world.ego_pose(scene, world.sensor_time(k, 0)) @ calibration_matrix(world.rig.lidar)
+            _, points = scan(world.solids(scene, k), pose, 32, 720, 70.0, np.random.default_rng(0))
+            dist = np.linalg.norm(agents.xy_at(k * 0.5) - world.ego_pose(scene, k * 0.5)[:2, 3], axis=-1)
+            found |= {n for n, p, d in zip(names, points, dist) if p > 0 and d < CLASS_RANGE[n]}
+        assert found == set(DETECTION_CLASSES), f"seed {seed} scene {scene}: missing {set(DETECTION_CLASSES) - found}"
+
+
+def test_attributes_agree_with_motion(tiny_world):
+    from nuscenes.nuscenes import NuScenes
+
+    nusc = NuScenes(tiny_world.version, str(tiny_world.dataroot), verbose=False)
+    seen = set()
+    for ann in nusc.sample_annotation:
+        speed = float(np.linalg.norm(np.nan_to_num(nusc.box_velocity(ann["token"])[:2])))
+        names = [nusc.get("attribute", t)["name"] for t in ann["attribute_tokens"]]
+        category = ann["category_name"]
+        if category.startswith(("movable_object",)):
+            assert names == []
+            continue
+        assert len(names) == 1 and names[0] in ATTRIBUTES
+        attr = names[0]
+        seen.add(attr)
+        if attr in ("vehicle.moving", "pedestrian.moving"):
+            assert speed > 0.5, (category, attr, speed)
+        elif attr in ("vehicle.parked", "vehicle.stopped", "pedestrian.standing", "pedestrian.sitting_lying_down", "cycle.without_rider"):
+            assert speed < 0.1, (category, attr, speed)
+        assert attr.split(".")[0] == {"vehicle.motorcycle": "cycle", "vehicle.bicycle": "cycle"}.get(
+            category, "pedestrian" if category.startswith("human") else "vehicle")
+    assert {"vehicle.moving", "vehicle.parked", "pedestrian.moving", "pedestrian.standing",
+            "cycle.with_rider", "cycle.without_rider"} <= seen
