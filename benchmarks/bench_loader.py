@@ -4,8 +4,8 @@
 
 Worlds: a small synthetic root at the demo image size (352x198); for 1600x900 either an
 existing nuScenes-format root (--paper-root) or a copy of the small root with every image
-upscaled to 1600x900 JPEG and its intrinsics scaled. Training pipeline: official resize to
-1500x900 (demo: none), pad to /32, caffe normalisation, photometric distortion, batch 1.
+upscaled to 1600x900 JPEG and its intrinsics scaled. Training pipeline (defaults): resize by
+(0.9375, 1) (1600x900 -> 1500x900), pad to /32, caffe normalisation, photometric, batch 1.
 Reference in the same run: decoding the same JPEGs in one process (PIL), i.e. the cost a
 loader cannot avoid; the ratio is loader samples/s over decode-only samples/s.
 """
@@ -59,11 +59,11 @@ def upscaled_copy(world, folder: Path, size_wh: tuple[int, int] = (1600, 900)) -
     return dst
 
 
-def run_config(root: Path, version: str, split: str, resize_hw: tuple[int, int]):
+def run_config(root: Path, version: str, split: str):
+    """The tiny preset's data pipeline (default: resize_scale (0.9375, 1), pad /32, caffe, photometric)."""
     from ego3rt.config import load_run_config
 
-    return load_run_config("tiny", [f"data.dataroot={root}", f"data.version={version}", f"data.train_split={split}",
-                                    f"data.resize_hw=[{resize_hw[0]}, {resize_hw[1]}]"])
+    return load_run_config("tiny", [f"data.dataroot={root}", f"data.version={version}", f"data.train_split={split}"])
 
 
 def decode_only(dataset, samples: int) -> float:
@@ -117,8 +117,8 @@ def main() -> int:
         paper_root = Path(args.paper_root) if args.paper_root else upscaled_copy(world, tmp)
         paper_split, paper_version = (args.paper_split, args.paper_version) if args.paper_root else (split, world.version)
         settings = {
-            "demo 352x198": run_config(world.dataroot, world.version, split, (198, 352)),
-            "paper 1600x900 -> 1500x900": run_config(paper_root, paper_version, paper_split, (900, 1500)),
+            "demo 352x198 -> 330x198": run_config(world.dataroot, world.version, split),
+            "paper 1600x900 -> 1500x900": run_config(paper_root, paper_version, paper_split),
         }
         rows = []
         for name, cfg in settings.items():

@@ -34,10 +34,29 @@ def nusc(world: Path):
 
 AUGMENTATIONS = {
     "identity": [],
+    "default_scale": ["data.resize_hw=null"],  # resize_scale (0.9375, 1): 160x90 -> 150x90
     "nonuniform_resize": ["data.resize_hw=[90, 150]"],  # the official 1600 -> 1500 kind of resize
     "upscale_crop": ["data.resize_hw=[135, 240]", "data.crop_hw=[100, 200]"],
     "random_crop": ["data.resize_hw=[120, 200]", "data.crop_hw=[96, 160]", "data.random_crop=true"],
 }
+
+
+def _resized_hw(cfg) -> tuple[int, int]:
+    """What the handmade 160x90 images are resized to under cfg (independent of ego3rt.data.images)."""
+    if cfg.data.resize_hw is not None:
+        return tuple(cfg.data.resize_hw)
+    sx, sy = cfg.data.resize_scale
+    return round(90 * sy), round(160 * sx)
+
+
+def test_default_input_geometry_is_the_official_one() -> None:
+    from ego3rt.config.schema import Config
+    from ego3rt.data.images import plan_geometry
+
+    geometry = plan_geometry((900, 1600), Config().data, train=False)
+    assert geometry.resized_hw == (900, 1500) and geometry.padded_hw == (928, 1504) and (geometry.left, geometry.top) == (0, 0)
+    k = torch.tensor([[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    torch.testing.assert_close(geometry.intrinsics(k), torch.tensor([[1266.4 * 0.9375, 0.0, 816.3 * 0.9375], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]], dtype=torch.float64))
 
 
 def _pixels_and_depth(batch: Batch, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -45,7 +64,7 @@ def _pixels_and_depth(batch: Batch, points: torch.Tensor) -> tuple[torch.Tensor,
     return pixels[0].double(), depth[0].double()
 
 
-@pytest.mark.parametrize("name", ["identity", "nonuniform_resize", "upscale_crop"])
+@pytest.mark.parametrize("name", ["identity", "default_scale", "nonuniform_resize", "upscale_crop"])
 def test_gt_corners_project_like_the_devkit(world: Path, nusc, name: str) -> None:
     """Corners of the batch's boxes through the batch's CameraRig == devkit get_sample_data + view_points (1e-3 px)."""
     from nuscenes.utils.geometry_utils import BoxVisibility, view_points
@@ -66,9 +85,10 @@ def test_gt_corners_project_like_the_devkit(world: Path, nusc, name: str) -> Non
             ref = np.concatenate([view_points(b.corners(), k, normalize=True)[:2].T for b in boxes])  # m*8 2
             ref_depth = np.concatenate([b.corners()[2] for b in boxes])
             geometry_ref = ref.copy()
-            sx, sy = cfg.data.resize_hw[1] / 160, cfg.data.resize_hw[0] / 90
-            crop = cfg.data.crop_hw or cfg.data.resize_hw
-            top, left = cfg.data.resize_hw[0] - crop[0], (cfg.data.resize_hw[1] - crop[1]) // 2
+            resized = _resized_hw(cfg)
+            sx, sy = resized[1] / 160, resized[0] / 90
+            crop = cfg.data.crop_hw or resized
+            top, left = resized[0] - crop[0], (resized[1] - crop[1]) // 2
             geometry_ref[:, 0] = ref[:, 0] * sx - left
             geometry_ref[:, 1] = ref[:, 1] * sy - top
             # in front of the camera and not absurdly far outside the image (float32 rig: relative error ~1e-7)
@@ -179,7 +199,7 @@ def test_images_boxes_and_maps_stay_consistent_under_augmentation(world: Path, n
         marker_bev = transform_points(batch.cameras.ego_from_cam[0, c], marker[None])  # 1 3
         pixels, _, visible = batch.cameras.project(marker_bev[None])
         assert visible[0, c, 0]
-        u, v = _marker_centroid(batch.images[0, c], cfg.data.normalization, cfg.data.crop_hw or cfg.data.resize_hw)
+        u, v = _marker_centroid(batch.images[0, c], cfg.data.normalization, cfg.data.crop_hw or _resized_hw(cfg))
         assert abs(u - float(pixels[0, c, 0, 0])) < 0.1 and abs(v - float(pixels[0, c, 0, 1])) < 0.1, (c, u, v, pixels[0, c, 0])
     torch.testing.assert_close(sample.boxes, reference.boxes, equal_nan=True)
     assert torch.equal(sample.maps, reference.maps)

@@ -14,9 +14,12 @@ class DataConfig:
 
     Image pipeline (geometry folded into the intrinsics, see :mod:`ego3rt.data.images`)::
 
-        source (H0, W0) --resize--> resize_hw --crop--> crop_hw --pad right/bottom--> multiple of pad_divisor
+        source (H0, W0) --resize--> resize_hw, or (H0 * sy, W0 * sx) by resize_scale
+                        --crop--> crop_hw --pad right/bottom--> multiple of pad_divisor
 
-    Official: 1600x900 -> 1500x900 (fx, cx * 0.9375) -> pad to 1504x928, caffe BGR, std 1.
+    Official: 1600x900 -> 1500x900 (fx, cx * 0.9375) -> pad to 1504x928, caffe BGR, std 1. The
+    default resize_scale (0.9375, 1) gives exactly that on nuScenes, and the same non-uniform
+    squeeze on any other image size (a synthetic 352x198 world: 330x198 -> 352x224).
     """
 
     dataroot: str = ""
@@ -24,9 +27,10 @@ class DataConfig:
     train_split: str = "train"
     val_split: str = "val"
     cameras: tuple[str, ...] = NUSCENES_CAMERAS
-    # Images are resized to resize_hw (H, W), optionally cropped to crop_hw, then padded
-    # (right/bottom) to a multiple of pad_divisor.
-    resize_hw: tuple[int, int] = (900, 1500)
+    # Images are resized to resize_hw (H, W) when set, else by resize_scale (sx, sy) (sizes
+    # rounded), then optionally cropped, then padded (right/bottom) to a multiple of pad_divisor.
+    resize_hw: tuple[int, int] | None = None
+    resize_scale: tuple[float, float] = (0.9375, 1.0)
     # (H, W) crop after resizing; None keeps the whole image. Evaluation crops at the bottom
     # centre; training crops at a random offset when random_crop is true.
     crop_hw: tuple[int, int] | None = None
@@ -55,10 +59,14 @@ class DataConfig:
     def __post_init__(self) -> None:
         if not self.cameras:
             raise ValueError("cameras: expected at least one camera channel")
-        if min(self.resize_hw) <= 0:
+        if self.resize_hw is not None and min(self.resize_hw) <= 0:
             raise ValueError(f"resize_hw: expected positive (H, W), got {self.resize_hw}")
-        if self.crop_hw is not None and (min(self.crop_hw) <= 0 or self.crop_hw[0] > self.resize_hw[0] or self.crop_hw[1] > self.resize_hw[1]):
-            raise ValueError(f"crop_hw: expected positive (H, W) no larger than resize_hw {self.resize_hw}, got {self.crop_hw}")
+        if min(self.resize_scale) <= 0:
+            raise ValueError(f"resize_scale: expected positive (sx, sy), got {self.resize_scale}")
+        if self.crop_hw is not None and min(self.crop_hw) <= 0:
+            raise ValueError(f"crop_hw: expected positive (H, W), got {self.crop_hw}")
+        if self.crop_hw is not None and self.resize_hw is not None and (self.crop_hw[0] > self.resize_hw[0] or self.crop_hw[1] > self.resize_hw[1]):
+            raise ValueError(f"crop_hw: expected no larger than resize_hw {self.resize_hw}, got {self.crop_hw}")
         if self.pad_divisor <= 0:
             raise ValueError(f"pad_divisor: expected a positive integer, got {self.pad_divisor}")
 

@@ -66,10 +66,8 @@ class NuScenesDataset(Dataset):
         record = self.index.records[i]
         data = self.cfg.data
         geometries = [plan_geometry(cam["hw"], data, self.train) for cam in record["images"]]
-        sizes = {g.padded_hw for g in geometries}
-        if len(sizes) != 1:
-            raise UserError(f"sample {record['token']}: its cameras give different input sizes {sorted(sizes)}")
-        size = sizes.pop()
+        # cameras of other source sizes: pad all to the largest (right / bottom, intrinsics unchanged)
+        size = (max(g.padded_hw[0] for g in geometries), max(g.padded_hw[1] for g in geometries))
         images = torch.zeros(len(geometries), 3, *size)  # n 3 h w, zero padding on the right and bottom
         for n, (cam, geometry) in enumerate(zip(record["images"], geometries)):
             image = geometry.apply(read_image(self.root / cam["filename"], cam["hw"]))  # hc wc 3

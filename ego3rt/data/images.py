@@ -89,8 +89,14 @@ class ImageGeometry:
 
 def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random.Random | None = None) -> ImageGeometry:
     """The resize / crop / pad of one image under ``data_cfg`` (random crop offset only when training)."""
-    resized = tuple(data_cfg.resize_hw)
+    if data_cfg.resize_hw is not None:
+        resized = tuple(data_cfg.resize_hw)
+    else:
+        sx, sy = data_cfg.resize_scale
+        resized = (max(1, round(source_hw[0] * sy)), max(1, round(source_hw[1] * sx)))
     cropped = tuple(data_cfg.crop_hw) if data_cfg.crop_hw is not None else resized
+    if cropped[0] > resized[0] or cropped[1] > resized[1]:
+        raise UserError(f"data.crop_hw: {list(cropped)} is larger than the resized image {list(resized)} (H, W)")
     spare_h, spare_w = resized[0] - cropped[0], resized[1] - cropped[1]
     if train and data_cfg.random_crop:
         rng = rng or random
