@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ego3rt.synth import generate, load_synth_config
 
-SMALL = ["scenes=1", "val_scenes=0", "samples_per_scene=2", "image_size=[64, 36]", "blocks=[2, 2]"]
+SMALL = ["scenes=2", "val_scenes=1", "samples_per_scene=2", "image_size=[64, 36]", "blocks=[2, 2]"]
 
 
 def _files(root: Path) -> dict[str, bytes]:
@@ -14,8 +14,9 @@ def _files(root: Path) -> dict[str, bytes]:
 
 
 def test_same_seed_same_bytes_other_seed_other_world(tmp_path):
+    """Also with scenes written by two worker processes."""
     a = _files(generate(tmp_path / "a", load_synth_config("tiny", SMALL)).dataroot)
-    b = _files(generate(tmp_path / "b", load_synth_config("tiny", SMALL)).dataroot)
+    b = _files(generate(tmp_path / "b", load_synth_config("tiny", SMALL + ["workers=2"])).dataroot)  # forked scenes
     assert a.keys() == b.keys() and len(a) > 20
     assert all(a[name] == b[name] for name in a), [name for name in a if a[name] != b[name]]
     c = _files(generate(tmp_path / "c", load_synth_config("tiny", SMALL + ["seed=1"])).dataroot)

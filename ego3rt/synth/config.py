@@ -43,9 +43,10 @@ class SynthConfig:
     lidar_max_range: float = 70.0
     image_noise: float = 0.012
     jpeg_quality: int = 92
+    workers: int = 1  # processes writing scenes in parallel (forked; the bytes do not depend on it)
 
     def __post_init__(self) -> None:
-        positive = ("scenes", "samples_per_scene", "lidar_beams", "lidar_azimuth_steps", "jpeg_quality")
+        positive = ("scenes", "samples_per_scene", "lidar_beams", "lidar_azimuth_steps", "jpeg_quality", "workers")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")

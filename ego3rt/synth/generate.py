@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import shutil
 from dataclasses import dataclass
@@ -138,13 +139,46 @@ def _write_scene(world: SynthWorld, tables: Tables, root: Path, scene: int, cal_
     return world.scene_name(scene)
 
 
+_FORKED: tuple | None = None  # (world, root, cal_tokens, logs) inherited by forked workers
+
+
+def _scene_job(scene: int) -> tuple[str, dict[str, list[dict]]]:
+    world, root, cal_tokens, logs = _FORKED
+    tables = Tables(str(world.cfg.seed))
+    name = _write_scene(world, tables, root, scene, cal_tokens, logs[scene])
+    return name, tables.records
+
+
+def _scenes_in_parallel(world: SynthWorld, root: Path, cal_tokens: dict[str, str], logs: list[str]):
+    """(scene name, its table records) per scene, in scene order, from cfg.workers forked processes.
+
+    Every scene draws from its own random streams, so the bytes do not depend on the workers.
+    """
+    global _FORKED
+    world.prepare()
+    _FORKED = (world, root, cal_tokens, logs)
+    try:
+        workers = min(world.cfg.workers, world.cfg.scenes)
+        if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+            yield from map(_scene_job, range(world.cfg.scenes))
+            return
+        with multiprocessing.get_context("fork").Pool(workers) as pool:
+            yield from pool.imap(_scene_job, range(world.cfg.scenes))
+    finally:
+        _FORKED = None
+
+
 def _write(root: Path, cfg: SynthConfig, world: SynthWorld) -> dict[str, list[str]]:
     tables = Tables(str(cfg.seed))
     tables.add_vocabularies()
     cal_tokens = tables.add_sensors(world.rig)
     logs = [tables.add("log", token=tables.token("log", i), logfile=f"synth{cfg.seed}-{world.scene_name(i)}", vehicle="n008",
                        date_captured="2018-08-01", location=cfg.map_location) for i in range(cfg.scenes)]
-    names = [_write_scene(world, tables, root, i, cal_tokens, logs[i]) for i in range(cfg.scenes)]
+    names = []
+    for name, records in _scenes_in_parallel(world, root, cal_tokens, logs):
+        names.append(name)
+        for table, rows in records.items():
+            tables.records[table] += rows
     map_token = tables.token("map", cfg.map_location)
     (root / "maps" / "expansion").mkdir(parents=True, exist_ok=True)
     mask, _ = semantic_prior(world.ground)

@@ -43,8 +43,14 @@ def transform(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
 
 
 def calibration_matrix(cal: SensorCalibration) -> np.ndarray:
-    """(4, 4) float64 ego_from_sensor."""
-    return cal.ego_from_sensor().numpy()
+    """(4, 4) float64 ego_from_sensor (cached: worker processes then need no torch)."""
+    key = (cal.translation, cal.rotation)
+    if key not in _CALIBRATIONS:
+        _CALIBRATIONS[key] = cal.ego_from_sensor().numpy()
+    return _CALIBRATIONS[key]
+
+
+_CALIBRATIONS: dict[tuple, np.ndarray] = {}
 
 
 def _styles(agents: Agents) -> np.ndarray:
@@ -82,6 +88,12 @@ class SynthWorld:
         tone = rng.uniform(0.45, 0.8, (len(self.town.buildings), 1))
         tint = rng.normal(0.0, 0.06, (len(self.town.buildings), 3))
         return np.clip(tone * np.array([1.0, 0.95, 0.88]) + tint, 0, 1).astype(np.float32)
+
+    def prepare(self) -> None:
+        """Build everything shared by the scenes (before forking workers)."""
+        _ = self.ground, self.building_colours, self._scenes
+        for cal in self.rig.cameras + (self.rig.lidar,):
+            calibration_matrix(cal)
 
     def scene(self, index: int) -> SceneSpec:
         return self._scenes[index]

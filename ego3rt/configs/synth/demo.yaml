@@ -4,3 +4,4 @@ samples_per_scene: 10
 image_size: [352, 198]
 val_scenes: 3
 blocks: [5, 5]
+workers: 2
