@@ -388,3 +388,15 @@ def test_map_targets_in_worker_processes_equal_the_serial_ones(world: Path) -> N
     parallel = list(_rasterise_all(apis, jobs, cfg.grid.seg, workers=2))
     assert len(parallel) == 64 and all(np.array_equal(a, b) for a, b in zip(serial, parallel))
     assert len({a.tobytes() for a in serial}) > 32  # the poses really differ
+
+
+def test_collate_pads_different_image_sizes(world: Path) -> None:
+    small = NuScenesDataset(handmade_config(world), "hm_train", train=False)[0]  # 96 x 160
+    large = NuScenesDataset(handmade_config(world, "data.pad_divisor=64"), "hm_train", train=False)[1]  # 128 x 192
+    batch = collate([small, large])
+    assert batch.images.shape == (2, 3, 3, 128, 192) and batch.cameras.image_size == (128, 192)
+    assert torch.equal(batch.images[0, :, :, :96, :160], small.images)
+    assert (batch.images[0, :, :, 96:] == 0).all() and (batch.images[0, :, :, :, 160:] == 0).all()
+    torch.testing.assert_close(batch.cameras.intrinsics[0], small.cameras.intrinsics[0])  # padding keeps the intrinsics
+    single = collate([small])
+    assert single.images.shape == (1, 3, 3, 96, 160) and torch.equal(single.images[0], small.images)

@@ -88,9 +88,12 @@ def collate(samples: list[Sample]) -> Batch:
     n = max(s.images.shape[0] for s in samples)
     h = max(s.images.shape[-2] for s in samples)
     w = max(s.images.shape[-1] for s in samples)
-    images = torch.zeros(len(samples), n, 3, h, w, dtype=samples[0].images.dtype)
-    for i, s in enumerate(samples):
-        images[i, : s.images.shape[0]] = pad_to(s.images, (h, w))
+    if all(s.images.shape == (n, 3, h, w) for s in samples):  # nothing to pad: no zero fill (a view for B = 1)
+        images = samples[0].images[None] if len(samples) == 1 else torch.stack([s.images for s in samples])
+    else:
+        images = torch.zeros(len(samples), n, 3, h, w, dtype=samples[0].images.dtype)
+        for i, s in enumerate(samples):
+            images[i, : s.images.shape[0]] = pad_to(s.images, (h, w))
     cameras = CameraRig.stack([s.cameras.padded((h, w)) for s in samples])
     have_maps = [s.maps is not None for s in samples]
     if any(have_maps) and not all(have_maps):
