@@ -400,3 +400,16 @@ def test_collate_pads_different_image_sizes(world: Path) -> None:
     torch.testing.assert_close(batch.cameras.intrinsics[0], small.cameras.intrinsics[0])  # padding keeps the intrinsics
     single = collate([small])
     assert single.images.shape == (1, 3, 3, 96, 160) and torch.equal(single.images[0], small.images)
+
+
+def test_cache_folder_from_the_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from ego3rt.data.index import cache_root
+
+    root = make_world(tmp_path / "root")
+    monkeypatch.setenv("EGO3RT_CACHE", str(tmp_path / "elsewhere"))
+    cfg = handmade_config(root, "data.cache_dir=")
+    assert cache_root(cfg) == tmp_path / "elsewhere"
+    dataset = NuScenesDataset(cfg, "hm_val", train=False)
+    assert dataset.index.path.parent == tmp_path / "elsewhere" and dataset.index.built
+    monkeypatch.delenv("EGO3RT_CACHE")
+    assert cache_root(cfg) == root / ".ego3rt_cache"
