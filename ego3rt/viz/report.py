@@ -146,7 +146,8 @@ def run_pictures(run_dir: str | Path, eval_dir: str | Path | None = None, out_di
     out: list[Path] = []
     log = run_dir / LOG_NAME
     if log.is_file() and read_log(log):
-        out.append(render_training_curves(folder / "curves.png", read_log(log), title=run_dir.name))
+        out.append(render_training_curves(folder / "curves.png", read_log(log),
+                                          title=f"training curves of {'/'.join(run_dir.resolve().parts[-2:])}"))
     if eval_dir is not None and (Path(eval_dir) / "metrics_details.json").is_file():
         out.append(render_pr_curves(folder / "pr_curves.png", eval_dir))
     return out

@@ -118,7 +118,8 @@ def render_representation(path: str | Path, polar: Tensor, polar_grid: PolarGrid
 
     for r, (image_polar, image_bev, name, kwargs) in enumerate(panels):
         top = 1 - r / rows
-        ax_polar = figure.add_axes((0.07, top - 0.86 / rows, 0.45, 0.76 / rows))
+        bottom, height = top - 0.86 / rows, 0.76 / rows
+        ax_polar = figure.add_axes((0.07, bottom, 0.43, height))
         if polar_grid is not None:
             draw_polar_image(ax_polar, image_polar, polar_grid, f"eyes on the polar grid: {name}", **kwargs)
         else:
@@ -126,12 +127,12 @@ def render_representation(path: str | Path, polar: Tensor, polar_grid: PolarGrid
             ax_polar.set_xlabel("eye grid axis 2 (column)")
             ax_polar.set_ylabel("eye grid axis 1 (row)")
             ax_polar.set_title(f"eyes on their grid: {name}", fontsize=9)
-        ax_bev = figure.add_axes((0.60, top - 0.86 / rows, 0.36, 0.76 / rows))
+        ax_bev = figure.add_axes((0.62, bottom, 0.36, height))
         draw_bev_image(ax_bev, image_bev, bev_grid, **kwargs)
         ax_bev.set_title(f"resampled to BEV: {name}", fontsize=9)
         draw_ego(ax_bev, bev_grid, ring_step=20.0)
         if gt_boxes is not None:
             draw_bev_boxes(ax_bev, gt_boxes, ground_truth=True, linewidth=0.8, colour=(1.0, 0.3, 0.3))
         if "cmap" in kwargs:
-            figure.colorbar(ax_polar.images[0], ax=ax_polar, fraction=0.04, pad=0.01)
+            figure.colorbar(ax_polar.images[0], cax=figure.add_axes((0.51, bottom, 0.012, height)))
     return save_figure(figure, path)

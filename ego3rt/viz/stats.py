@@ -100,6 +100,7 @@ def render_stats(path: str | Path, heatmap: Tensor, counts: dict[str, int], grid
     ax_bar.invert_yaxis()
     for y, n in zip(positions, names):
         ax_bar.text(counts[n], y, f" {counts[n]}", va="center", fontsize=7)
+    ax_bar.set_xlim(0, 1.18 * max([*counts.values(), 1]))  # room for the numbers
     ax_bar.set_xlabel("annotations")
     ax_bar.set_title(f"{title}: per-class counts", fontsize=9)
     return save_figure(figure, path)
