@@ -122,7 +122,8 @@ def test_weights_sum_to_one_over_attended_entries_only() -> None:
     eye = pairs[:, 0] * query.shape[1] + pairs[:, 2]
     per_eye = torch.zeros(query.shape[0] * query.shape[1], m.heads).index_add(0, eye, sparse.sum((2, 3)))
     assert torch.allclose(per_eye, torch.ones_like(per_eye))
-    assert torch.allclose(sparse, dense.permute(0, 2, 1, 3, 4, 5)[attend])
+    assert torch.allclose(sparse, dense[pairs[:, 0], pairs[:, 2], pairs[:, 1]])
+    assert attend[pairs[:, 0], pairs[:, 1], pairs[:, 2]].all() and len(pairs) == attend.sum()
 
 
 def test_offset_init_pattern() -> None:

@@ -54,7 +54,7 @@ class DeformableAttention(nn.Module):
         locations = reference[:, :, None, None, None, :] + offsets / sizes[None, None, None, :, None, :]  # b q h l k 2
         weights = self.attention_weights(query).view(b, q, h, l * k).softmax(-1).view(b, q, h, l, k)
         heads_values = [
-            self.value_proj(v.flatten(2).transpose(1, 2)).transpose(1, 2).reshape(b * h, c // h, *v.shape[-2:])
+            (torch.matmul(self.value_proj.weight, v.flatten(2)) + self.value_proj.bias[:, None]).view(b * h, c // h, *v.shape[-2:])
             for v in values
         ]  # (b h) c' h_l w_l
         locations = locations.permute(0, 2, 1, 3, 4, 5).reshape(b * h, q, l, k, 2)

@@ -74,8 +74,10 @@ class MVAA(nn.Module):
         out = []
         for f in features:
             b, n, c, hl, wl = f.shape
-            v = self.value_proj(f.flatten(3).transpose(2, 3))  # b n (h w) c
-            out.append(v.transpose(2, 3).reshape(b * n * self.heads, c // self.heads, hl, wl))
+            flat = f.reshape(b * n, c, hl * wl)
+            weight = self.value_proj.weight[None].expand(b * n, -1, -1)
+            v = torch.baddbmm(self.value_proj.bias[None, :, None].expand(b * n, -1, -1), weight, flat)  # (b n) c (h w)
+            out.append(v.view(b * n * self.heads, c // self.heads, hl, wl))
         return out
 
     def _sizes(self, features: list[Tensor], like: Tensor) -> Tensor:
@@ -129,18 +131,21 @@ class MVAA(nn.Module):
         return out.view(b, n, c, q).sum(1).transpose(1, 2)
 
     def pairs(self, attend: Tensor) -> Tensor:
-        """(P, 3) long (b, n, q) of every attended pair, sorted by (b, n, q)."""
-        return attend.nonzero()
+        """(P, 3) long (b, n, q) of every attended pair, sorted by (n, b, q): each view's and each camera's pairs are contiguous."""
+        return attend.transpose(0, 1).nonzero()[:, [1, 0, 2]]
+
+    def _per_view(self, linear, query: Tensor, pairs: Tensor, num_views: int) -> Tensor:
+        """Apply ``linear(eye features, view)`` to the pairs (sorted as :meth:`pairs`), one matmul per view."""
+        b, q, c = query.shape
+        eyes = query.reshape(b * q, c).index_select(0, pairs[:, 0] * q + pairs[:, 2])  # p c
+        counts = torch.bincount(pairs[:, 1], minlength=num_views).tolist()
+        return torch.cat([linear(y, view) for view, y in enumerate(eyes.split(counts)) if y.shape[0]])
 
     def sparse_weights(self, query: Tensor, pairs: Tensor, num_views: int) -> Tensor:
         """(P, heads, L, K) weights of the pairs (b, n, q): one softmax per (eye, head) over its pairs."""
         b, q, _ = query.shape
         h, l, k = self.heads, self.scales, self.points
-        logits = query.new_empty(pairs.shape[0], h * l * k)
-        for view in range(num_views):
-            sel = pairs[:, 1] == view
-            logits[sel] = self._logits(query[pairs[sel, 0], pairs[sel, 2]], view)
-        logits = logits.view(-1, h, l * k)
+        logits = self._per_view(self._logits, query, pairs, num_views).view(-1, h, l * k)
         eye = pairs[:, 0] * q + pairs[:, 2]  # p
         peak = logits.new_full((b * q, h), float("-inf"))
         peak = peak.scatter_reduce(0, eye[:, None].expand(-1, h), logits.detach().amax(-1), "amax")
@@ -152,27 +157,21 @@ class MVAA(nn.Module):
         b, q, c = query.shape
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points
-        pairs = self.pairs(attend)  # p 3 (b n q), grouped by camera (b, n)
-        offsets = query.new_empty(pairs.shape[0], h * l * k * 2)
-        for view in range(n):
-            sel = pairs[:, 1] == view
-            offsets[sel] = self._offsets(query[pairs[sel, 0], pairs[sel, 2]], view)
+        pairs = self.pairs(attend)  # p 3 (b n q), sorted by camera (n, b)
+        offsets = self._per_view(self._offsets, query, pairs, n)  # p (h l k 2)
         ref = reference[pairs[:, 0], pairs[:, 1], pairs[:, 2]]  # p 2
         locations = ref[:, None, None, None] + offsets.view(-1, h, l, k, 2) / self._sizes(features, query)[:, None]  # p h l k 2
         weights = self.sparse_weights(query, pairs, n)  # p h l k
-        # Rebatch: the pairs of camera (b, n) go to row b*n, padded to the longest camera's list.
-        camera = pairs[:, 0] * n + pairs[:, 1]  # p
-        counts = torch.bincount(camera, minlength=b * n)
-        starts = torch.cumsum(counts, 0) - counts
-        slot = torch.arange(pairs.shape[0], device=query.device) - starts[camera]
-        longest = int(counts.max()) if pairs.shape[0] else 0
-        padded_loc = locations.new_full((b * n, longest, h, l, k, 2), -1.0)  # reads zeros outside the map
-        padded_w = weights.new_zeros((b * n, longest, h, l, k))
-        padded_loc[camera, slot] = locations
-        padded_w[camera, slot] = weights
-        padded_loc = padded_loc.permute(0, 2, 1, 3, 4, 5).reshape(b * n * h, longest, l, k, 2)
-        padded_w = padded_w.permute(0, 2, 1, 3, 4).reshape(b * n * h, longest, l, k)
-        sampled = deformable_aggregate(self._values(features), padded_loc, padded_w)  # (b n h) c' longest
-        sampled = sampled.view(b * n, c, longest)[camera, :, slot]  # p c
+        # Each camera's pairs are sampled from its own maps (unbind: one gradient buffer, not one per camera).
+        values = [v.view(b * n, h, c // h, *v.shape[-2:]).unbind(0) for v in self._values(features)]  # L x (b n) x (h c' h_l w_l)
+        counts = torch.bincount(pairs[:, 1] * b + pairs[:, 0], minlength=b * n).tolist()  # groups in (n, b) order
+        per_camera = []
+        for group, (loc, w) in enumerate(zip(locations.split(counts), weights.split(counts))):
+            if loc.shape[0] == 0:
+                continue
+            camera = (group % b) * n + group // b
+            sampled = deformable_aggregate([v[camera] for v in values], loc.transpose(0, 1), w.transpose(0, 1))  # h c' p
+            per_camera.append(sampled.reshape(c, -1).T)  # p c
+        sampled = torch.cat(per_camera)  # p c
         out = query.new_zeros(b * q, c).index_add(0, pairs[:, 0] * q + pairs[:, 2], sampled)
         return out.view(b, q, c)

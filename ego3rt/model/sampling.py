@@ -43,9 +43,9 @@ def deformable_aggregate(values: list[Tensor], locations: Tensor, weights: Tenso
     out = None
     for level, value in enumerate(values):
         samples = sample_bilinear(value, locations[:, :, level], wrap_x)  # m c p k
-        term = (samples * weights[:, None, :, level]).sum(-1)  # m c p
+        term = torch.einsum("mcpk,mpk->mcp", samples, weights[:, :, level])
         out = term if out is None else out + term
-    return out
+    return out.contiguous()
 
 
 def offset_bias_pattern(heads: int, points: int) -> Tensor:
