@@ -413,3 +413,13 @@ def test_cache_folder_from_the_environment(tmp_path: Path, monkeypatch: pytest.M
     assert dataset.index.path.parent == tmp_path / "elsewhere" and dataset.index.built
     monkeypatch.delenv("EGO3RT_CACHE")
     assert cache_root(cfg) == root / ".ego3rt_cache"
+
+
+def test_dataset_pickles_without_the_map_data(world: Path) -> None:
+    """spawn / forkserver workers receive the dataset pickled: the masks are reopened, not copied."""
+    import pickle
+
+    dataset = NuScenesDataset(handmade_config(world), "hm_train", train=False)
+    again = pickle.loads(pickle.dumps(dataset))
+    assert isinstance(again.index.maps, np.memmap) and again.index.maps.filename == dataset.index.maps.filename
+    assert torch.equal(again[1].maps, dataset[1].maps) and torch.equal(again[1].images, dataset[1].images)

@@ -46,6 +46,17 @@ class Index:
     skipped: list[str]
     built: bool
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled (spawn / forkserver workers) without the memory map's data: it is reopened from ``path``."""
+        state = dict(self.__dict__)
+        state["maps"] = "memmap" if self.maps is not None else None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        if isinstance(state.get("maps"), str):
+            state["maps"] = np.load(Path(state["path"]) / "maps.npy", mmap_mode="r")
+        self.__dict__.update(state)
+
     def map_of(self, i: int) -> np.ndarray | None:
         """(5, Hs, Ws) uint8 in {0, 1} of record i, or None without maps."""
         if self.maps is None:
