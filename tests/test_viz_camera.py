@@ -58,9 +58,10 @@ def test_projection_matches_devkit_view_points(rig_file) -> None:
     ax = figure.add_axes((0, 0, 1, 1))
     h, w = cameras.image_size
     draw_camera(ax, None, (h, w), intrinsics.float(), cameras.ego_from_cam[0, front], box.float(), torch.tensor([0]))
-    assert len(ax.lines) == 12
-    for line, (a, b) in zip(ax.lines, BOX_EDGES):
-        np.testing.assert_allclose(line.get_xydata(), devkit_pixels[[a, b]], atol=1e-2)
+    drawn = ax.collections[0].get_segments()
+    assert len(ax.collections) == 1 and len(drawn) == 12
+    for segment, (a, b) in zip(drawn, BOX_EDGES):
+        np.testing.assert_allclose(segment, devkit_pixels[[a, b]], atol=1e-2)
 
 
 def test_clip_segments_against_slow_reference() -> None:

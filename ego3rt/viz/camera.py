@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
 from torch import Tensor
 
 from ego3rt.geometry.boxes import box_corners
@@ -69,23 +70,25 @@ def project_box_edges(boxes: Tensor, intrinsics: Tensor, cam_from_ego: Tensor,
 
 def draw_camera_boxes(ax: Axes, boxes: Tensor, labels: Tensor | None, intrinsics: Tensor, cam_from_ego: Tensor,
                       ground_truth: bool = False, linewidth: float = 1.0) -> int:
-    """Draw projected boxes on an image axes (pixels, v down). Returns how many boxes drew any edge."""
+    """Draw projected boxes on an image axes (pixels, v down) as one LineCollection of every kept edge
+    (front-face edges twice as wide). Returns how many boxes drew any edge."""
     boxes = torch.as_tensor(boxes).detach().float().cpu()
     if len(boxes) == 0:
         return 0
-    segments, keep = project_box_edges(boxes, intrinsics.detach().cpu(), cam_from_ego.detach().cpu())
-    drawn = 0
-    for k in range(len(boxes)):
-        if not keep[k].any():
-            continue
-        drawn += 1
-        colour = GT_COLOUR if ground_truth or labels is None else class_colour(int(labels[k]))
-        for e in torch.nonzero(keep[k]).flatten().tolist():
-            (u0, v0), (u1, v1) = segments[k, e].tolist()
-            width = linewidth * (2.0 if e < FRONT_EDGES else 1.0)
-            ax.plot([u0, u1], [v0, v1], color=colour, linewidth=width, linestyle="--" if ground_truth else "-",
-                    solid_capstyle="butt")
-    return drawn
+    segments, keep = project_box_edges(boxes, intrinsics.detach().cpu(), cam_from_ego.detach().cpu())  # k 12 2 2, k 12
+    if not keep.any():
+        return 0
+    if ground_truth or labels is None:
+        colours = np.tile(np.asarray(GT_COLOUR), (len(boxes), 1))
+    else:
+        colours = np.asarray([class_colour(int(label)) for label in labels])  # k 3
+    front = torch.arange(len(BOX_EDGES)) < FRONT_EDGES  # 12
+    widths = torch.where(front, 2.0 * linewidth, linewidth).expand_as(keep)  # k 12
+    box_of_edge = torch.arange(len(boxes))[:, None].expand_as(keep)  # k 12
+    ax.add_collection(LineCollection(segments[keep].numpy(), colors=colours[box_of_edge[keep].numpy()],
+                                     linewidths=widths[keep].numpy(), linestyles="--" if ground_truth else "-",
+                                     capstyle="butt"))
+    return int(keep.any(dim=1).sum())
 
 
 def draw_camera(ax: Axes, image: np.ndarray | None, image_size: tuple[int, int], intrinsics: Tensor, ego_from_cam: Tensor,
