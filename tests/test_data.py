@@ -263,6 +263,13 @@ def test_index_is_cached_and_rebuilt_when_the_grid_or_a_table_changes(tmp_path: 
     (path / "index.pt").write_bytes(b"garbage")
     again = NuScenesDataset(handmade_config(root), "hm_train", train=False)
     assert again.index.built and len(again) == 2
+    # --rebuild replaces a valid index (e.g. after images were replaced, which the fingerprint does not see)
+    from ego3rt.data.index import load_index
+
+    (path / "stale").write_text("from the old build")
+    rebuilt = load_index(handmade_config(root), "hm_train", rebuild=True)
+    assert rebuilt.built and rebuilt.path == path and not (path / "stale").exists()
+    assert not list(path.parent.glob("*.tmp-*"))  # no temporary folders left behind
 
 
 def test_loader_batches_every_sample_once_with_workers(world: Path) -> None:

@@ -39,6 +39,7 @@ def test_missing_image(root: Path) -> None:
     (root / "samples" / "CAM_BACK" / "s01.jpg").unlink()
     message = _error(root)
     assert "samples/CAM_BACK/s01.jpg" in message and "missing image" in message
+    assert not list((root / "cache").glob("*"))  # a failed build leaves nothing behind
 
 
 def test_unreadable_image(root: Path) -> None:

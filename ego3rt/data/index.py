@@ -95,10 +95,6 @@ def cache_root(cfg) -> Path:
     return Path(cfg.data.dataroot) / ".ego3rt_cache"
 
 
-def index_path(cfg, split: str) -> Path:
-    return cache_root(cfg) / f"{cfg.data.version}_{split}_{fingerprint(cfg, split)[:16]}"
-
-
 def _report_skipped(skipped: list[str], total: int, skip_bad: bool, where: Path) -> None:
     if not skipped:
         return
@@ -148,15 +144,41 @@ def _rasterise_all(map_apis: dict, jobs: list[tuple[str, np.ndarray]], grid, wor
         _POOL_STATE.clear()
 
 
-def build_index(cfg, split: str, skip_bad: bool = False) -> Index:
-    """Read every sample of ``split`` with the devkit, rasterise the maps, and write the cache folder."""
-    from tqdm import tqdm
+def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False) -> Index:
+    """Read every sample of ``split`` with the devkit, rasterise the maps, and write the cache folder.
 
+    replace: overwrite a valid index of the same fingerprint (``--rebuild``); otherwise one that
+    another process finished first is kept.
+    """
     root = cfg.data.dataroot
     if not root:
         raise UserError("data.dataroot: not set (expected the folder holding the nuScenes-format tables)")
     expected = fingerprint(cfg, split)
     final = cache_root(cfg) / f"{cfg.data.version}_{split}_{expected[:16]}"
+    tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
+    try:
+        skipped, total = _write(cfg, split, skip_bad, expected, tmp)
+        try:
+            os.rename(tmp, final)
+        except OSError:  # another process finished the same index first, or a stale folder is in the way
+            if replace or _load(final, expected) is None:
+                shutil.rmtree(final, ignore_errors=True)
+                os.rename(tmp, final)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    index = _load(final, expected)
+    if index is None:
+        raise UserError(f"{final}: the index just written cannot be read back")
+    index.built = True
+    _report_skipped(skipped, total, skip_bad, final)
+    return index
+
+
+def _write(cfg, split: str, skip_bad: bool, expected: str, tmp: Path) -> tuple[list[str], int]:
+    """Write index.pt (and maps.npy) of ``split`` into the folder ``tmp``; returns (skipped messages, samples)."""
+    from tqdm import tqdm
+
+    root = cfg.data.dataroot
     nusc = open_nuscenes(root, cfg.data.version)
     names = set(split_scenes(nusc, split))
     known = {s["name"] for s in nusc.scene}
@@ -172,12 +194,10 @@ def build_index(cfg, split: str, skip_bad: bool = False) -> Index:
     grid = cfg.grid.seg
     map_hw = grid.shape
     try:
-        final.parent.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
     except OSError as error:
-        raise UserError(f"{final.parent}: cannot create the index cache ({error.strerror}); set data.cache_dir or $EGO3RT_CACHE") from None
-    tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
+        raise UserError(f"{tmp.parent}: cannot create the index cache ({error.strerror}); set data.cache_dir or $EGO3RT_CACHE") from None
     maps = None
     if use_maps:
         shape = (len(tokens), len(MAP_CLASSES), map_hw[0], (map_hw[1] + 7) // 8)
@@ -190,7 +210,6 @@ def build_index(cfg, split: str, skip_bad: bool = False) -> Index:
                 map_apis[record["location"]] = open_map(root, record["location"], record["log_token"])
         except UserError as error:
             if not skip_bad:
-                shutil.rmtree(tmp, ignore_errors=True)
                 raise
             skipped.append(str(error))
             continue
@@ -205,19 +224,7 @@ def build_index(cfg, split: str, skip_bad: bool = False) -> Index:
     data = {"format": INDEX_FORMAT, "fingerprint": expected, "records": records, "skipped": skipped,
             "has_maps": use_maps, "map_hw": list(map_hw)}
     torch.save(data, tmp / "index.pt")
-    try:
-        os.rename(tmp, final)
-    except OSError:  # another process finished the same index first, or a stale folder is in the way
-        if _load(final, expected) is None:
-            shutil.rmtree(final, ignore_errors=True)
-            os.rename(tmp, final)
-        else:
-            shutil.rmtree(tmp, ignore_errors=True)
-    index = _load(final, expected)
-    assert index is not None
-    index.built = True
-    _report_skipped(skipped, len(tokens), skip_bad, final)
-    return index
+    return skipped, len(tokens)
 
 
 def load_index(cfg, split: str, skip_bad: bool = False, rebuild: bool = False) -> Index:
@@ -228,6 +235,6 @@ def load_index(cfg, split: str, skip_bad: bool = False, rebuild: bool = False) -
     path = cache_root(cfg) / f"{cfg.data.version}_{split}_{expected[:16]}"
     index = None if rebuild else _load(path, expected)
     if index is None:
-        return build_index(cfg, split, skip_bad)
+        return build_index(cfg, split, skip_bad, replace=rebuild)
     _report_skipped(index.skipped, len(index.records) + len(index.skipped), skip_bad, path)
     return index
