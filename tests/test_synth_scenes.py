@@ -53,3 +53,22 @@ def test_attributes_agree_with_motion(tiny_world):
             category, "pedestrian" if category.startswith("human") else "vehicle")
     assert {"vehicle.moving", "vehicle.parked", "pedestrian.moving", "pedestrian.standing",
             "cycle.with_rider", "cycle.without_rider"} <= seen
+
+
+def test_moving_agents_head_where_they_go_and_some_turn():
+    world = SynthWorld(load_synth_config("demo", ["scenes=4", "val_scenes=1"]))
+    turns = 0
+    for scene in range(world.cfg.scenes):
+        agents = world.scene(scene).agents
+        t = np.arange(0.0, 4.5, 0.05)
+        pose = agents.pose_at(t)  # t m 3
+        step = np.diff(pose[..., :2], axis=0)  # t-1 m 2
+        speed = np.linalg.norm(step, axis=-1) / 0.05
+        moving = speed > 0.5
+        motion_yaw = np.arctan2(step[..., 1], step[..., 0])
+        mid_yaw = (pose[1:, :, 2] + pose[:-1, :, 2]) / 2
+        error = np.abs(np.angle(np.exp(1j * (motion_yaw - mid_yaw))))
+        assert error[moving].max() < np.radians(3.0)
+        assert (speed < 15.0).all()  # no jumps
+        turns += int((np.abs(pose[-1, :, 2] - pose[0, :, 2]) > np.radians(20)).sum())
+    assert turns >= 3

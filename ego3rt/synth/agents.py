@@ -1,7 +1,7 @@
-"""Agents of the 10 detection classes: sizes, colours, straight constant-velocity motion.
+"""Agents of the 10 detection classes: sizes, colours, and smooth paths over the scene.
 
-An agent moves along its heading ``yaw`` at ``speed`` (m/s) from ``start`` (its position at
-scene time 0); the ego is the same kind of object. Box centres sit at z = h / 2 on the ground.
+An agent's path is its pose (x, y, yaw) sampled every PATH_DT seconds of scene time (straight
+constant-velocity motion, or turns through intersections); box centres sit at z = h / 2.
 """
 
 from __future__ import annotations
@@ -35,12 +35,22 @@ EGO_LWH = (4.08, 1.85, 1.56)
 MOVING_SPEED = 0.5  # m/s: above it a vehicle or pedestrian is "moving"
 
 
+PATH_DT = 0.05  # s between the stored poses of an agent's path
+
+
 @dataclass
 class AgentList:
-    """Agents being spawned, in priority order (earlier ones win collisions)."""
+    """Agents being spawned, in priority order (earlier ones win collisions), over scene times [0, duration]."""
 
     rng: np.random.Generator
+    duration: float
     rows: list[tuple] = field(default_factory=list)
+    paths: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def times(self) -> np.ndarray:
+        """(S,) the scene times of the stored path poses."""
+        return np.arange(int(round(self.duration / PATH_DT)) + 1) * PATH_DT
 
     def size(self, name: str, h: float | None = None) -> np.ndarray:
         lwh = np.array(MEAN_LWH[name]) * np.exp(self.rng.normal(0.0, 0.07, 3))
@@ -49,52 +59,66 @@ class AgentList:
         return lwh
 
     def add(self, name: str, xy, yaw: float, speed: float, attribute: str, lwh: np.ndarray | None = None) -> np.ndarray:
-        """Add one agent; returns its (l, w, h)."""
+        """Add an agent moving straight along ``yaw`` at ``speed`` from ``xy``; returns its (l, w, h)."""
+        t = self.times
+        path = np.stack([xy[0] + speed * t * np.cos(yaw), xy[1] + speed * t * np.sin(yaw), np.full_like(t, yaw)], -1)
+        return self.add_path(name, path, attribute, lwh)
+
+    def add_path(self, name: str, path: np.ndarray, attribute: str, lwh: np.ndarray | None = None) -> np.ndarray:
+        """Add an agent following ``path`` (S, 3) of (x, y, unwrapped yaw) at ``times``; returns its (l, w, h)."""
         lwh = self.size(name) if lwh is None else lwh
         colour = np.clip(np.array(BASE_COLOUR[name]) * float(self.rng.uniform(0.75, 1.15)) + self.rng.normal(0, 0.05, 3), 0, 1)
         attr = ATTRIBUTE_INDEX[attribute] if attribute else -1
-        self.rows.append((CLASS_INDEX[name], float(xy[0]), float(xy[1]), float(yaw), float(speed), attr, *lwh, *colour))
+        self.rows.append((CLASS_INDEX[name], attr, *lwh, *colour))
+        self.paths.append(np.asarray(path, dtype=np.float64))
         return lwh
 
     def freeze(self) -> "Agents":
-        a = np.array(self.rows, dtype=np.float64).reshape(-1, 12)
-        return Agents(cls=a[:, 0].astype(np.int64), start=a[:, 1:3], yaw=a[:, 3], speed=a[:, 4],
-                      attribute=a[:, 5].astype(np.int64), lwh=a[:, 6:9], colour=a[:, 9:12].astype(np.float32))
+        a = np.array(self.rows, dtype=np.float64).reshape(-1, 8)
+        paths = np.stack(self.paths) if self.paths else np.zeros((0, len(self.times), 3))
+        return Agents(cls=a[:, 0].astype(np.int64), attribute=a[:, 1].astype(np.int64), lwh=a[:, 2:5],
+                      colour=a[:, 5:8].astype(np.float32), path=paths)
 
 
 @dataclass(frozen=True)
 class Agents:
-    """M agents. cls (M,) index into DETECTION_CLASSES; attribute (M,) index into ATTRIBUTES or -1."""
+    """M agents. cls (M,) index into DETECTION_CLASSES; attribute (M,) index into ATTRIBUTES or -1.
+
+    path (M, S, 3): global (x, y, unwrapped yaw) at scene times 0, PATH_DT, ..., poses in between
+    are interpolated linearly.
+    """
 
     cls: np.ndarray
-    start: np.ndarray  # (M, 2) global xy at scene time 0
-    yaw: np.ndarray  # (M,)
-    speed: np.ndarray  # (M,)
     attribute: np.ndarray
     lwh: np.ndarray  # (M, 3)
     colour: np.ndarray  # (M, 3) float32
+    path: np.ndarray
 
     def __len__(self) -> int:
         return len(self.cls)
 
-    @property
-    def velocity(self) -> np.ndarray:
-        """(M, 2) global m/s."""
-        return self.speed[:, None] * np.stack([np.cos(self.yaw), np.sin(self.yaw)], -1)
+    def pose_at(self, t: float | np.ndarray) -> np.ndarray:
+        """(M, 3) (x, y, yaw) at scene time t, or (T, M, 3) for times (T,)."""
+        t = np.asarray(t, dtype=np.float64)
+        f = np.clip(t / PATH_DT, 0, self.path.shape[1] - 1)
+        i0 = np.minimum(np.floor(f).astype(np.int64), max(self.path.shape[1] - 2, 0))
+        w = (f - i0)[..., None, None]
+        p0 = np.moveaxis(self.path[:, i0], 0, -2)
+        p1 = np.moveaxis(self.path[:, np.minimum(i0 + 1, self.path.shape[1] - 1)], 0, -2)
+        return p0 * (1 - w) + p1 * w
 
     def xy_at(self, t: float | np.ndarray) -> np.ndarray:
         """(M, 2) at scene time t, or (T, M, 2) for times (T,)."""
-        t = np.asarray(t, dtype=np.float64)
-        return self.start + t[..., None, None] * self.velocity
+        return self.pose_at(t)[..., :2]
 
     def boxes_at(self, t: float) -> np.ndarray:
-        """(M, 7) global boxes (x, y, z, l, w, h, yaw) at scene time t."""
-        xy = self.xy_at(t)
-        return np.concatenate([xy, self.lwh[:, 2:] / 2, self.lwh, self.yaw[:, None]], -1)
+        """(M, 7) global boxes (x, y, z, l, w, h, yaw) at scene time t, yaw wrapped to (-pi, pi]."""
+        pose = self.pose_at(t)
+        yaw = np.angle(np.exp(1j * pose[:, 2]))
+        return np.concatenate([pose[:, :2], self.lwh[:, 2:] / 2, self.lwh, yaw[:, None]], -1)
 
     def subset(self, keep: np.ndarray) -> "Agents":
-        return Agents(self.cls[keep], self.start[keep], self.yaw[keep], self.speed[keep], self.attribute[keep],
-                      self.lwh[keep], self.colour[keep])
+        return Agents(self.cls[keep], self.attribute[keep], self.lwh[keep], self.colour[keep], self.path[keep])
 
     def class_names(self) -> list[str]:
         return [DETECTION_CLASSES[i] for i in self.cls]
@@ -112,10 +136,10 @@ def resolve_collisions(agents: Agents, times: np.ndarray, margin: float = 0.15) 
     """Drop every agent whose footprint overlaps an earlier (higher-priority) kept agent at any time.
 
     times: (T,) scene times checked. Footprints are the rotated boxes' axis-aligned hulls, which
-    are exact for the axis-aligned headings of the town's traffic.
+    are exact for the axis-aligned headings of most of the town's traffic (conservative in turns).
     """
-    xy = agents.xy_at(times)  # t m 2
-    fp = footprint_aabb(xy, agents.lwh[None], agents.yaw[None])  # t m 4
+    pose = agents.pose_at(times)  # t m 3
+    fp = footprint_aabb(pose[..., :2], agents.lwh[None], pose[..., 2])  # t m 4
     dx = np.abs(fp[:, :, None, 0] - fp[:, None, :, 0]) < fp[:, :, None, 2] + fp[:, None, :, 2] + margin
     dy = np.abs(fp[:, :, None, 1] - fp[:, None, :, 1]) < fp[:, :, None, 3] + fp[:, None, :, 3] + margin
     overlap = (dx & dy).any(axis=0)  # m m

@@ -48,7 +48,7 @@ _EDGES = np.array([(a, a | bit) for a in range(8) for bit in (1, 2, 4) if not a 
 
 
 def camera_windows(boxes: Boxes, intrinsic: np.ndarray, cam_from_global: np.ndarray, size_wh: tuple[int, int],
-                   max_distance: float = 250.0) -> list[Window | None]:
+                   max_distance: float = np.inf) -> list[Window | None]:
     """Per box the pixel rectangle its projected corners span (all pixels if it reaches behind the camera)."""
     w, h = size_wh
     corners = boxes.corners() @ cam_from_global[:3, :3].T + cam_from_global[:3, 3]  # k 8 3

@@ -135,15 +135,17 @@ def _lots(rng: np.random.Generator, interior: Rect) -> list[tuple[float, float, 
     return out
 
 
-def _slots(interior: Rect) -> list[tuple[float, float, float]]:
-    """Parking slots in rows of SLOT_DEPTH facing 7 m aisles, cars parked nose-in (yaw along +-y)."""
+def _slots(interior: Rect, angled: bool = False) -> list[tuple[float, float, float]]:
+    """Parking slots in rows of SLOT_DEPTH facing 7 m aisles, cars parked nose-in (yaw along +-y,
+    or at 45 degrees to the aisle when ``angled``)."""
     x0, y0, x1, y1 = interior
     out = []
     y = y0 + 1.0
     facing = 1
+    pitch = 5.0 if angled else SLOT_WIDTH
     while y + SLOT_DEPTH <= y1 - 1.0:
-        for x in np.arange(x0 + 1.0 + SLOT_WIDTH / 2, x1 - 1.0 - SLOT_WIDTH / 2, SLOT_WIDTH):
-            out.append((float(x), y + SLOT_DEPTH / 2, math.pi / 2 * facing))
+        for x in np.arange(x0 + 1.0 + pitch / 2, x1 - 1.0 - pitch / 2, pitch):
+            out.append((float(x), y + SLOT_DEPTH / 2, math.pi / 2 * facing - (math.pi / 4 * facing if angled else 0.0)))
         y += SLOT_DEPTH + (7.0 if facing < 0 else 0.0)
         facing = -facing
     return out
@@ -188,7 +190,7 @@ def build_town(rng: np.random.Generator, blocks: tuple[int, int]) -> Town:
             if i * ny + j in carpark_blocks:
                 lot = (interior[0] + 2.0, interior[1] + 2.0, interior[2] - 2.0, interior[3] - 2.0)
                 carparks.append(lot)
-                slots += _slots(lot)
+                slots += _slots(lot, angled=bool(rng.random() < 0.5))
             else:
                 buildings += _lots(rng, interior)
     # Beyond the border roads: a walkway and a row of buildings, so that every street is lined.

@@ -100,7 +100,41 @@ def _parked_cycle(out: AgentList, road: Road, s: float, direction: int, name: st
             "cycle.without_rider", out.size(name, h=1.1 if name == "bicycle" else 1.3))
 
 
-def _lane_traffic(out: AgentList, road: Road, seg: Segment, direction: int, lane: int, density: float) -> None:
+def _turn_path(town: Town, road: Road, direction: int, lane: int, s_now: float, speed: float, times: np.ndarray,
+               right: bool) -> np.ndarray | None:
+    """(S, 3) path of a vehicle at s_now in a lane that turns right (from the kerb lane, into the kerb
+    lane) or left (from the inner lane, into the inner lane) at the next intersection, or None."""
+    crossing = [r for r in town.roads if r.axis != road.axis and (r.centre - direction * r.half_width - s_now) * direction > 1.0]
+    if not crossing:
+        return None
+    other = min(crossing, key=lambda r: abs(r.centre - s_now))
+    heading = road.heading(direction)
+    new_heading = heading + (-math.pi / 2 if right else math.pi / 2)
+    new_dir = 1 if math.cos(other.heading(1) - new_heading) > 0.5 else -1
+    new_lane = other.lanes - 1 if right else 0
+    u_a = np.array([math.cos(heading), math.sin(heading)])
+    u_b = np.array([math.cos(new_heading), math.sin(new_heading)])
+    start = _lane_xy(road, s_now, direction, lane)
+    entry = _lane_xy(road, other.centre - direction * other.half_width, direction, lane)
+    exit_ = _lane_xy(other, road.centre + new_dir * road.half_width, new_dir, new_lane)
+    corner = entry + u_a * float(np.dot(exit_ - entry, u_a))  # where the two lane lines cross
+    radius = min(float(np.linalg.norm(corner - entry)), float(np.linalg.norm(exit_ - corner)))
+    radius = max(radius, 6.0)  # tight right turns start on the crossing, as drivers do
+    t1, t2 = corner - radius * u_a, corner + radius * u_b
+    if float(np.dot(t1 - start, u_a)) < 0:
+        return None
+    centre = t1 + radius * np.array([-u_a[1], u_a[0]]) * (-1 if right else 1)
+    a0 = math.atan2(t1[1] - centre[1], t1[0] - centre[0])
+    sweep = np.linspace(0.0, -math.pi / 2 if right else math.pi / 2, 24)
+    arc = centre + radius * np.stack([np.cos(a0 + sweep), np.sin(a0 + sweep)], -1)
+    points = np.concatenate([start[None], arc, (t2 + 200.0 * u_b)[None]])
+    yaws = np.concatenate([[heading], heading + sweep, [new_heading]])
+    length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=-1))])
+    s = speed * times
+    return np.stack([np.interp(s, length, points[:, 0]), np.interp(s, length, points[:, 1]), np.interp(s, length, yaws)], -1)
+
+
+def _lane_traffic(out: AgentList, town: Town, road: Road, seg: Segment, direction: int, lane: int, density: float) -> None:
     """Moving traffic, a queue at the next intersection, or (kerb lane) parked vehicles."""
     rng = out.rng
     heading = road.heading(direction)
@@ -125,8 +159,15 @@ def _lane_traffic(out: AgentList, road: Road, seg: Segment, direction: int, lane
                     s_truck = s - 12.3 / 2 - 0.6 - lwh[0] / 2
                 out.add("truck", _lane_xy(road, s_truck, direction, lane), heading, speed, "vehicle.moving", lwh)
             h = 1.6 if name == "motorcycle" else None
-            lwh = out.add(name, _lane_xy(road, s, direction, lane), heading, speed,
-                          "cycle.with_rider" if name == "motorcycle" else "vehicle.moving", out.size(name, h=h))
+            attribute = "cycle.with_rider" if name == "motorcycle" else "vehicle.moving"
+            turn = None
+            if name in ("car", "motorcycle") and rng.random() < 0.4:  # kerb lane turns right, inner lane left
+                right = lane == road.lanes - 1 and (road.lanes > 1 or rng.random() < 0.5)
+                turn = _turn_path(town, road, direction, lane, s, speed, out.times, right)
+            if turn is not None:
+                lwh = out.add_path(name, turn, attribute, out.size(name, h=h))
+            else:
+                lwh = out.add(name, _lane_xy(road, s, direction, lane), heading, speed, attribute, out.size(name, h=h))
             s += lwh[0] + (20.0 if name == "trailer" else 0.0) + float(rng.uniform(6, 30)) / density
     elif mode == "queue":
         s_front = hi - 1.0 if direction > 0 else lo + 1.0
@@ -169,7 +210,7 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
     ego = EgoPath(tuple(_lane_xy(road, s_start, direction, lane)), road.heading(direction), speed)
     s_mid = s_start + direction * length / 2
 
-    out = AgentList(rng)
+    out = AgentList(rng, duration)
     out.add("car", ego.start, ego.yaw, ego.speed, "vehicle.moving", np.array(EGO_LWH) + [2.0, 0.6, 0.0])
     seg = _segment_at(town, ri, s_mid)
     _works(out, road, seg, s_mid + direction * float(rng.uniform(4.0, 14.0)), -direction)
@@ -227,7 +268,7 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
             for k in range(other_road.lanes):
                 if other.road == ri and (d == -direction) and (k == 0 or other == seg):
                     continue  # the convoy's lane and the road works' segment
-                _lane_traffic(out, other_road, other, d, k, density)
+                _lane_traffic(out, town, other_road, other, d, k, density)
 
     fine = np.arange(0.0, duration + 1e-9, 0.1)  # collisions are checked every 0.1 s, not only at key frames
     agents = out.freeze()
