@@ -54,7 +54,7 @@ def checkpoint(tiny_world, tmp_path_factory):
 def test_visualize_command_writes_every_picture(tiny_world, checkpoint, tmp_path, capsys) -> None:
     out = tmp_path / "pictures"
     code = main(["visualize", "--checkpoint", str(checkpoint), "--data", str(tiny_world.dataroot),
-                 "--split", val_split(tiny_world), "--index", "1", "--out", str(out), "--device", "cpu",
+                 "--split", val_split(tiny_world), "--index", "1", "0", "--out", str(out), "--device", "cpu",
                  "--score-threshold", "0.0"])
     assert code == 0
     printed = capsys.readouterr().out
@@ -63,6 +63,9 @@ def test_visualize_command_writes_every_picture(tiny_world, checkpoint, tmp_path
         assert image[..., :3].std() > 0.02, name
         assert f"wrote {out / name}.png" in printed
     assert imread(out / "bev.png").shape[:2] == (700, 900)
+    for name in ("bev", "bev_ground_truth", "cameras", "representation"):  # the second sample, prefixed
+        assert (out / f"index0_{name}.png").is_file()
+    assert "index 1 of split" in printed
 
 
 def test_visualize_rejects_unknown_sample(tiny_world, checkpoint, tmp_path, capsys) -> None:

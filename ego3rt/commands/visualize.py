@@ -14,7 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default=None, help="split name (default: the checkpoint's data.val_split)")
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--sample", default=None, metavar="TOKEN", help="sample token to draw")
-    which.add_argument("--index", type=int, default=0, metavar="I", help="position of the sample in the split (default 0)")
+    which.add_argument("--index", type=int, nargs="+", default=[0], metavar="I",
+                       help="position(s) of the sample(s) in the split (default 0); later ones are named index<I>_*.png")
     parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="folder for the pictures")
     parser.add_argument("--version", default=None, help="table folder under --data (default: the checkpoint's, or the only one)")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))

@@ -3,6 +3,7 @@ the run's training curves and (given the devkit's metric details) its precision-
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -13,20 +14,20 @@ from ego3rt.errors import UserError
 
 
 def visualize_checkpoint(checkpoint: str | Path, data: str | Path, out: str | Path, *, split: str | None = None,
-                         sample: str | None = None, index: int = 0, version: str | None = None, device: str = "auto",
-                         score_threshold: float = 0.3, with_gt: bool = True, pca: bool = True, stats: bool = True,
-                         eval_dir: str | Path | None = None) -> dict[str, Any]:
+                         sample: str | None = None, index: int | Sequence[int] = 0, version: str | None = None,
+                         device: str = "auto", score_threshold: float = 0.3, with_gt: bool = True, pca: bool = True,
+                         stats: bool = True, eval_dir: str | Path | None = None) -> dict[str, Any]:
     """Write the pictures into ``out``.
 
-    returns {"sample": token, "index": position in the split, "split", "step": checkpoint step,
-    "pictures": {name: path}} with names bev, bev_ground_truth, cameras, representation, stats,
-    curves, pr_curves (those there is data for).
+    index: one split position or several (``sample``, a token, replaces the first); the first
+    sample's pictures are named bev, bev_ground_truth, cameras, representation, the others'
+    ``index<I>_bev`` and so on. returns {"sample": first token, "index": its position, "split",
+    "step": checkpoint step, "pictures": {name: path}} with, besides those, stats, curves and
+    pr_curves (those there is data for).
     """
-    from ego3rt.data.batch import collate
     from ego3rt.data.dataset import NuScenesDataset
-    from ego3rt.eval.model_io import decoder_for, load_run
+    from ego3rt.eval.model_io import load_run
     from ego3rt.viz.report import run_pictures
-    from ego3rt.viz.sample import render_sample
 
     if not 0.0 <= score_threshold <= 1.0:
         raise UserError(f"--score-threshold: expected a score in [0, 1], got {score_threshold}")
@@ -35,21 +36,15 @@ def visualize_checkpoint(checkpoint: str | Path, data: str | Path, out: str | Pa
     model, cfg, state = load_run(checkpoint, options)
     split = split or cfg.data.val_split
     dataset = NuScenesDataset(cfg, split, train=False)
-    position = sample_position(dataset, sample, index, split)
-    batch = collate([dataset[position]])
-    model_device = next(model.parameters()).device
-    with torch.no_grad():
-        output = model(batch.images.to(model_device), batch.cameras.to(model_device))
-    detections = decoder_for(cfg)(output.det)[0] if output.det else None
-    eyes = getattr(model, "eyes", None)
-    polar_grid = eyes.polar if eyes is not None and getattr(eyes, "layout", "polar") == "polar" else None
-    with torch.no_grad():
-        bev_features = eyes.to_bev(output.polar[:1])[0] if eyes is not None else None
-    written = render_sample(
-        out, cfg, batch, 0, detections=detections, seg_logits=None if output.seg is None else output.seg[0],
-        polar=output.polar[0], bev_features=bev_features, polar_grid=polar_grid, with_gt=with_gt,
-        score_threshold=score_threshold, pca=pca,
-    )
+    indices = [index] if isinstance(index, int) else list(index)
+    positions = [sample_position(dataset, sample, indices[0], split)]
+    positions += [sample_position(dataset, None, i, split) for i in indices[1:]]
+    tokens, written = [], []
+    for n, position in enumerate(positions):
+        token, pictures = draw_model_sample(model, cfg, dataset, position, out, prefix="" if n == 0 else f"index{position}_",
+                                            with_gt=with_gt, score_threshold=score_threshold, pca=pca)
+        tokens.append(token)
+        written += pictures
     if stats:
         written.append(split_statistics(out / "stats.png", cfg, split))
     details = metric_details(eval_dir, cfg, split, out / "devkit_metrics") if eval_dir is not None else None
@@ -60,8 +55,34 @@ def visualize_checkpoint(checkpoint: str | Path, data: str | Path, out: str | Pa
         from ego3rt.viz.curves import render_pr_curves
 
         written.append(render_pr_curves(out / "pr_curves.png", details))
-    return {"sample": batch.sample_tokens[0], "index": position, "split": split, "step": state["step"],
+    return {"sample": tokens[0], "index": positions[0], "split": split, "step": state["step"],
             "pictures": {path.stem: path for path in written}}
+
+
+def draw_model_sample(model: Any, cfg: Any, dataset: Any, position: int, out: Path, prefix: str = "", *,
+                      with_gt: bool = True, score_threshold: float = 0.3, pca: bool = True) -> tuple[str, list[Path]]:
+    """Run ``model`` on sample ``position`` of ``dataset`` and draw it (see :func:`render_sample`).
+
+    returns (sample token, picture paths).
+    """
+    from ego3rt.data.batch import collate
+    from ego3rt.eval.model_io import decoder_for
+    from ego3rt.viz.sample import render_sample
+
+    batch = collate([dataset[position]])
+    model_device = next(model.parameters()).device
+    eyes = getattr(model, "eyes", None)
+    with torch.no_grad():
+        output = model(batch.images.to(model_device), batch.cameras.to(model_device))
+        bev_features = eyes.to_bev(output.polar[:1])[0] if eyes is not None else None
+    detections = decoder_for(cfg)(output.det)[0] if output.det else None
+    polar_grid = eyes.polar if eyes is not None and getattr(eyes, "layout", "polar") == "polar" else None
+    pictures = render_sample(
+        out, cfg, batch, 0, detections=detections, seg_logits=None if output.seg is None else output.seg[0],
+        polar=output.polar[0], bev_features=bev_features, polar_grid=polar_grid, with_gt=with_gt,
+        score_threshold=score_threshold, pca=pca, prefix=prefix,
+    )
+    return batch.sample_tokens[0], pictures
 
 
 def sample_position(dataset: Any, token: str | None, index: int, split: str) -> int:
