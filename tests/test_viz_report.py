@@ -29,8 +29,8 @@ METRICS = {
 def pictures(folder: Path) -> list[Path]:
     grid = BevGrid.square(10.0, 0.5)
     boxes = torch.tensor([[3.0, 2.0, 0.0, 4.0, 2.0, 1.5, 0.0, 0.0, 0.0]])
-    return [render_bev(folder / "pics" / "bev_sample_0.png", grid, boxes=boxes, labels=torch.tensor([0]), size_px=(300, 200)),
-            render_bev(folder / "pics" / "bev_sample_1.png", grid, gt_boxes=boxes, size_px=(300, 200))]
+    return [render_bev(folder / "pics" / "bev.png", grid, boxes=boxes, labels=torch.tensor([0]), size_px=(300, 200)),
+            render_bev(folder / "pics" / "index3_bev.png", grid, gt_boxes=boxes, size_px=(300, 200))]
 
 
 def test_tables_carry_every_metric() -> None:
@@ -52,13 +52,14 @@ def test_write_report_markdown_and_self_contained_html(tmp_path) -> None:
     md = md_path.read_text()
     assert "| all | 0.3125 | 0.4000 |" in md
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    assert links == ["pics/bev_sample_0.png", "pics/bev_sample_1.png"]
+    assert links == ["pics/bev.png", "pics/index3_bev.png"]
     assert all((run / link).is_file() for link in links)
     page = html_path.read_text()
     sources = re.findall(r"src='([^']+)'", page)
     assert len(sources) == 2 and all(s.startswith("data:image/png;base64,") for s in sources)
     assert base64.b64decode(sources[0].split(",", 1)[1]) == pics[0].read_bytes()
     assert "href=" not in page and "<td>0.8125</td>" in page
+    assert md.count("*BEV prediction: boxes filled") == 1 and md.count("*Sample 3 of the split. BEV prediction") == 1
 
 
 def test_write_report_rejects_missing_picture(tmp_path) -> None:

@@ -85,8 +85,26 @@ def _html_table(table: Table) -> str:
     return f"<h3>{html.escape(title)}</h3>\n<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
+CAPTIONS = {
+    "bev": "BEV prediction: boxes filled in class colours with a heading line, map classes in colour, "
+           "ground truth dashed; +x (forward) up, +y (left) to the left",
+    "bev_ground_truth": "BEV ground truth: boxes and map classes",
+    "cameras": "Camera views: predicted 3D boxes in class colours (thick front face), ground truth black dashed",
+    "representation": "The 3D representation: the imaginary eyes' features (channel mean, PCA as RGB) "
+                      "on their polar grid and resampled to BEV, ground truth outlined",
+    "stats": "Where the objects of the split lie in BEV (heat map) and how many there are per class",
+    "curves": "Training curves from log.jsonl",
+    "pr_curves": "Precision-recall curves per class and distance threshold (nuScenes devkit)",
+}
+
+
 def _caption(picture: Path) -> str:
-    return picture.stem.replace("_", " ")
+    """A sentence for the pictures :mod:`ego3rt.viz` writes (``index<I>_`` prefix: another sample), else the name."""
+    stem, sample = picture.stem, ""
+    head, _, rest = stem.partition("_")
+    if head.startswith("index") and head[5:].isdigit() and rest:
+        stem, sample = rest, f"Sample {head[5:]} of the split. "
+    return sample + CAPTIONS.get(stem, stem.replace("_", " "))
 
 
 _STYLE = ("body{font-family:sans-serif;max-width:1500px;margin:2em auto;padding:0 1em}"
@@ -114,7 +132,7 @@ def write_report(run_dir: str | Path, metrics: dict[str, Any], pictures: list[Pa
     md += ["## Pictures", ""]
     for picture in pictures:
         relative = Path(os.path.relpath(picture.resolve(), run_dir.resolve())).as_posix()
-        md += [f"![{_caption(picture)}]({relative})", "", f"*{_caption(picture)}*", ""]
+        md += [f"![{picture.stem}]({relative})", "", f"*{_caption(picture)}*", ""]
     md_path = run_dir / "report.md"
     md_path.write_text("\n".join(md))
 
