@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-HELP = "draw a checkpoint's predictions on one sample (BEV, cameras, 3D representation), dataset statistics and curves"
+HELP = "draw a checkpoint's predictions on samples (BEV, cameras, 3D representation), dataset statistics and curves"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-pca", action="store_true", help="only the channel mean of the 3D representation")
     parser.add_argument("--no-stats", action="store_true", help="skip the split's object statistics")
     parser.add_argument("--eval-dir", default=None, type=Path, metavar="DIR",
-                        help="devkit evaluation output (metrics_summary.json + metrics_details.json) for PR curves")
+                        help="output folder of `ego3rt eval` (its results.json, or the devkit's metrics_details.json) "
+                             "for precision-recall curves")
 
 
 def run(args: argparse.Namespace) -> int:
