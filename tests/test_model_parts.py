@@ -140,3 +140,28 @@ def test_polar_attention_matches_a_loop() -> None:
                 heads.append(torch.stack([sum(a[i, j] * (v[j] + rel(i - j)[2 * dq:]) for j in range(r)) for i in range(r)]))
             expected = attention.output_proj(torch.cat(heads, -1))
             assert torch.allclose(out[b, :, ray], expected, atol=1e-5)
+
+
+def test_trace_back_visibility_on_the_real_rig() -> None:
+    from dataclasses import replace
+
+    from ego3rt.geometry.camera_rig import CameraRig
+    from ego3rt.geometry.rig_file import load_rig
+    from ego3rt.model.tracing import trace_back
+
+    rig = load_rig().resized(160, 90)
+    k = torch.tensor([c.intrinsic for c in rig.cameras], dtype=torch.float32)[None]
+    e = torch.stack([c.ego_from_sensor() for c in rig.cameras]).float()[None]
+    cameras = CameraRig(k, e, (96, 160), torch.ones(1, 6, dtype=torch.bool))  # padded below to 96 rows
+    front = [c.channel for c in rig.cameras].index("CAM_FRONT")
+    eyes = torch.tensor([[20.0, 0.0, 0.8], [0.0, 0.0, 40.0]])  # straight ahead; high above the roof
+    reference, visible, attend = trace_back(eyes, cameras)
+    assert visible[0, :, 0].tolist() == [i == front for i in range(6)]
+    u, v = reference[0, front, 0] * torch.tensor([160.0, 96.0])
+    assert abs(float(u) - float(k[0, front, 0, 2])) < 2.0  # on the optical axis, near the principal point
+    assert not visible[0, :, 1].any() and attend[0, :, 1].all()  # seen nowhere: attends to every camera
+    valid = cameras.valid.clone()
+    valid[0, 3] = False
+    _, visible, attend = trace_back(eyes, replace(cameras, valid=valid))
+    assert attend[0, :, 1].tolist() == [i != 3 for i in range(6)]  # ...but never to a padding camera
+    assert torch.isfinite(reference).all() and (reference >= -2).all() and (reference <= 3).all()

@@ -6,10 +6,8 @@ over cameras); padding cameras are skipped and read as zeros afterwards.
 
 from __future__ import annotations
 
-import math
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ego3rt.model.backbone import Backbone
