@@ -23,16 +23,36 @@ NEAR = 75.0  # m: agents that never come this close to the ego are not spawned
 
 
 @dataclass(frozen=True)
-class EgoPath:
-    """The ego drives from ``start`` along ``yaw`` at ``speed``: global_from_ego at time t."""
+class Route:
+    """A polyline with headings: points (N, 2), unwrapped yaws (N,), arc lengths (N,) from its start."""
 
-    start: tuple[float, float]
-    yaw: float
+    points: np.ndarray
+    yaws: np.ndarray
+    lengths: np.ndarray
+
+    @staticmethod
+    def make(points: np.ndarray, yaws: np.ndarray) -> "Route":
+        lengths = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=-1))])
+        return Route(points, yaws, lengths)
+
+    def poses(self, s: np.ndarray) -> np.ndarray:
+        """(..., 3) (x, y, yaw) at arc lengths s (...)."""
+        return np.stack([np.interp(s, self.lengths, self.points[:, 0]), np.interp(s, self.lengths, self.points[:, 1]),
+                         np.interp(s, self.lengths, self.yaws)], -1)
+
+
+@dataclass(frozen=True)
+class EgoPath:
+    """The ego drives along ``route`` at ``speed``, at arc length s0 at scene time 0."""
+
+    route: Route
+    s0: float
     speed: float
 
     def pose(self, t: float) -> tuple[float, float, float]:
         """(x, y, yaw) of the ego at scene time t (s)."""
-        return (self.start[0] + self.speed * t * math.cos(self.yaw), self.start[1] + self.speed * t * math.sin(self.yaw), self.yaw)
+        x, y, yaw = self.route.poses(np.asarray(self.s0 + self.speed * t))
+        return float(x), float(y), float(yaw)
 
 
 @dataclass(frozen=True)
@@ -58,19 +78,22 @@ def _works(out: AgentList, road: Road, seg: Segment, centre: float, direction: i
     length = 18.0
     s0 = float(np.clip(centre - length / 2, seg.s0 + CROSSING_WIDTH + 3, seg.s1 - CROSSING_WIDTH - 3 - length))
     heading = road.heading(direction)
-    inner = road.lane_offset(direction, 1) - np.sign(road.lane_offset(direction, 1)) * 1.45
+    centre_line = road.lane_offset(direction, 1)
+    kerbward = np.sign(centre_line)
+    inner = centre_line - kerbward * 1.3  # the barrier line, clear of the traffic in the next lane
     cv = out.size("construction_vehicle")
-    out.add("construction_vehicle", road.point(s0 + length / 2, road.lane_offset(direction, 1) + np.sign(road.lane_offset(direction, 1)) * 0.3),
+    out.add("construction_vehicle", road.point(s0 + length / 2, centre_line + kerbward * 0.8),  # half on the kerb
             heading + (math.pi if rng.random() < 0.5 else 0.0), 0.0, "vehicle.parked" if rng.random() < 0.7 else "vehicle.stopped", cv)
-    for s in np.arange(s0 + 2.0, s0 + length - 1.0, 2.75):  # barriers face across the road: their w runs along it
+    for s in np.arange(s0 + 1.6, s0 + length - 1.0, 3.1):  # barriers face across the road: their w runs along it
         out.add("barrier", road.point(s, inner), heading + math.pi / 2, 0.0, "")
     for k, s in enumerate(np.linspace(s0 - 6.0, s0 - 0.5, 4)):  # a taper of cones before and after
-        taper = road.lane_offset(direction, 1) + (inner - road.lane_offset(direction, 1)) * (k + 1) / 4
+        taper = centre_line + (inner - centre_line) * (k + 1) / 4
         out.add("traffic_cone", road.point(s, taper), float(rng.uniform(-math.pi, math.pi)), 0.0, "")
         out.add("traffic_cone", road.point(s0 + length + 0.5 + (s0 - 0.5 - s), taper), float(rng.uniform(-math.pi, math.pi)), 0.0, "")
-    for _ in range(2):  # workers
-        speed = float(rng.choice([0.0, 0.6]))
-        out.add("pedestrian", road.point(s0 + float(rng.uniform(2, length - 2)), road.lane_offset(direction, 1) + float(rng.uniform(-1, 1))),
+    for end in (0, 1):  # a worker at each end of the site, beside the construction vehicle
+        speed = float(rng.choice([0.0, 0.0, 0.7]))
+        s = s0 + float(rng.uniform(1.5, 3.5)) if end == 0 else s0 + length - float(rng.uniform(1.5, 3.5))
+        out.add("pedestrian", road.point(s, centre_line + float(rng.uniform(-0.5, 0.8)) * kerbward),
                 heading + float(rng.choice([0.0, math.pi])), speed, moving_attribute("pedestrian", speed, False))
 
 
@@ -100,10 +123,15 @@ def _parked_cycle(out: AgentList, road: Road, s: float, direction: int, name: st
             "cycle.without_rider", out.size(name, h=1.1 if name == "bicycle" else 1.3))
 
 
-def _turn_path(town: Town, road: Road, direction: int, lane: int, s_now: float, speed: float, times: np.ndarray,
-               right: bool) -> np.ndarray | None:
-    """(S, 3) path of a vehicle at s_now in a lane that turns right (from the kerb lane, into the kerb
-    lane) or left (from the inner lane, into the inner lane) at the next intersection, or None."""
+def _straight_route(road: Road, direction: int, lane: int, s_now: float, back: float = 30.0) -> Route:
+    heading = road.heading(direction)
+    points = np.stack([_lane_xy(road, s_now - direction * back, direction, lane), _lane_xy(road, s_now + direction * 500.0, direction, lane)])
+    return Route.make(points, np.array([heading, heading]))
+
+
+def _turn_route(town: Town, road: Road, direction: int, lane: int, s_now: float, right: bool, back: float = 30.0) -> Route | None:
+    """The route from ``back`` m behind s_now in a lane that turns right (from the kerb lane, into
+    the kerb lane) or left (from the inner lane, into the inner lane) at the next intersection."""
     crossing = [r for r in town.roads if r.axis != road.axis and (r.centre - direction * r.half_width - s_now) * direction > 1.0]
     if not crossing:
         return None
@@ -127,11 +155,15 @@ def _turn_path(town: Town, road: Road, direction: int, lane: int, s_now: float, 
     a0 = math.atan2(t1[1] - centre[1], t1[0] - centre[0])
     sweep = np.linspace(0.0, -math.pi / 2 if right else math.pi / 2, 24)
     arc = centre + radius * np.stack([np.cos(a0 + sweep), np.sin(a0 + sweep)], -1)
-    points = np.concatenate([start[None], arc, (t2 + 200.0 * u_b)[None]])
-    yaws = np.concatenate([[heading], heading + sweep, [new_heading]])
-    length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=-1))])
-    s = speed * times
-    return np.stack([np.interp(s, length, points[:, 0]), np.interp(s, length, points[:, 1]), np.interp(s, length, yaws)], -1)
+    points = np.concatenate([(start - back * u_a)[None], arc, (t2 + 200.0 * u_b)[None]])
+    return Route.make(points, np.concatenate([[heading], heading + sweep, [new_heading]]))
+
+
+def _turn_path(town: Town, road: Road, direction: int, lane: int, s_now: float, speed: float, times: np.ndarray,
+               right: bool) -> np.ndarray | None:
+    """(S, 3) path at ``times`` of a vehicle at s_now that turns at the next intersection, or None."""
+    route = _turn_route(town, road, direction, lane, s_now, right, back=0.0)
+    return None if route is None else route.poses(speed * times)
 
 
 def _lane_traffic(out: AgentList, town: Town, road: Road, seg: Segment, direction: int, lane: int, density: float) -> None:
@@ -207,11 +239,19 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
     s_start = float(rng.uniform(road.start + 40.0, road.end - 40.0 - length))
     if direction < 0:
         s_start += length
-    ego = EgoPath(tuple(_lane_xy(road, s_start, direction, lane)), road.heading(direction), speed)
+    ego_yaw = road.heading(direction)
+    route = None
+    if rng.random() < 0.5:  # turn at the next intersection, starting the turn 60 % into the scene
+        route = _turn_route(town, road, direction, lane, s_start, right=lane == 1)
+        if route is not None:
+            to_turn = float(np.dot(route.points[1] - route.points[0], [math.cos(ego_yaw), math.sin(ego_yaw)])) - 30.0
+            s_start += direction * (to_turn - 0.6 * length)
+            route = _turn_route(town, road, direction, lane, s_start, right=lane == 1)
     s_mid = s_start + direction * length / 2
+    ego = EgoPath(route or _straight_route(road, direction, lane, s_start), 30.0, speed)
 
     out = AgentList(rng, duration)
-    out.add("car", ego.start, ego.yaw, ego.speed, "vehicle.moving", np.array(EGO_LWH) + [2.0, 0.6, 0.0])
+    out.add_path("car", ego.route.poses(ego.s0 + speed * out.times), "vehicle.moving", np.array(EGO_LWH) + [2.0, 0.6, 0.0])
     seg = _segment_at(town, ri, s_mid)
     _works(out, road, seg, s_mid + direction * float(rng.uniform(4.0, 14.0)), -direction)
     # A truck pulling a trailer, oncoming in the inner lane, that has just passed the ego (so it
@@ -226,9 +266,9 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
         previous = lwh[0]
     # A bus in the ego's other lane, a little ahead, at about the ego's speed.
     s_bus = s_start + direction * float(rng.uniform(10.0, 22.0))
-    out.add("bus", _lane_xy(road, s_bus, direction, 1 - lane), ego.yaw, speed * float(rng.uniform(0.85, 1.1)), "vehicle.moving")
+    out.add("bus", _lane_xy(road, s_bus, direction, 1 - lane), ego_yaw, speed * float(rng.uniform(0.85, 1.1)), "vehicle.moving")
     # A motorcyclist in the ego's other lane, catching up from behind.
-    out.add("motorcycle", _lane_xy(road, s_start - direction * float(rng.uniform(8.0, 16.0)), direction, 1 - lane), ego.yaw,
+    out.add("motorcycle", _lane_xy(road, s_start - direction * float(rng.uniform(8.0, 16.0)), direction, 1 - lane), ego_yaw,
             speed * float(rng.uniform(1.0, 1.2)), "cycle.with_rider", out.size("motorcycle", h=1.6))
     # A cyclist riding on the walkway, parked cycles by the kerb, people on both walkways.
     side = int(rng.choice([1, -1]))
