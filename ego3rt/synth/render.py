@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ego3rt.synth.ground import Ground
-from ego3rt.synth.raycast import GROUND, NOTHING, Boxes, Hits, Window, cast
+from ego3rt.synth.raycast import GROUND, Boxes, Hits, Window, cast
 
 BUILDING, VEHICLE, PEDESTRIAN, RIDER, CYCLE, CONE, BARRIER = range(7)  # surface styles
 

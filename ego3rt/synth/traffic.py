@@ -1,11 +1,13 @@
 """One scene's ego drive and agents, placed where they belong in the town.
 
-The ego drives straight along a lane of a two-lane-per-direction road. Every scene has, near
+The ego drives along a lane of a two-lane-per-direction road, turning at an intersection in
+about half the scenes (:mod:`ego3rt.synth.routes`). Every scene has, near
 the ego: road works in the opposite kerb lane (barriers, cones, a construction vehicle, workers),
-a truck with a trailer and a bus in the opposite inner lane, pedestrians, a parked bicycle and
-motorcycle on the walkway. Elsewhere: lanes of moving or queued traffic, kerb parking,
-carparks, pedestrians walking, standing or sitting on walkways and crossings, cyclists.
-Agents that would collide (at any key frame) with the ego or an earlier agent are dropped.
+a truck with a trailer that has just passed it, a bus and a motorcyclist in its other lane, a
+cyclist, pedestrians, parked bicycles and a motorcycle on the walkways. Elsewhere: lanes of
+moving (some turning) or queued traffic, kerb parking, carparks (some angled), pedestrians
+walking, standing or sitting on walkways and crossings, cyclists. Agents that would collide
+(checked every 0.1 s) with the ego or an earlier agent are dropped.
 """
 
 from __future__ import annotations
@@ -16,43 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ego3rt.synth.agents import EGO_LWH, AgentList, Agents, moving_attribute, resolve_collisions
-from ego3rt.synth.town import CROSSING_WIDTH, LANE_WIDTH, WALKWAY_WIDTH, Road, Segment, Town
+from ego3rt.synth.routes import EgoPath, lane_xy, straight_route, turn_path, turn_route
+from ego3rt.synth.town import CROSSING_WIDTH, WALKWAY_WIDTH, Road, Segment, Town
 
 KEY_FRAME_PERIOD = 0.5  # s (2 Hz)
 NEAR = 75.0  # m: agents that never come this close to the ego are not spawned
-
-
-@dataclass(frozen=True)
-class Route:
-    """A polyline with headings: points (N, 2), unwrapped yaws (N,), arc lengths (N,) from its start."""
-
-    points: np.ndarray
-    yaws: np.ndarray
-    lengths: np.ndarray
-
-    @staticmethod
-    def make(points: np.ndarray, yaws: np.ndarray) -> "Route":
-        lengths = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=-1))])
-        return Route(points, yaws, lengths)
-
-    def poses(self, s: np.ndarray) -> np.ndarray:
-        """(..., 3) (x, y, yaw) at arc lengths s (...)."""
-        return np.stack([np.interp(s, self.lengths, self.points[:, 0]), np.interp(s, self.lengths, self.points[:, 1]),
-                         np.interp(s, self.lengths, self.yaws)], -1)
-
-
-@dataclass(frozen=True)
-class EgoPath:
-    """The ego drives along ``route`` at ``speed``, at arc length s0 at scene time 0."""
-
-    route: Route
-    s0: float
-    speed: float
-
-    def pose(self, t: float) -> tuple[float, float, float]:
-        """(x, y, yaw) of the ego at scene time t (s)."""
-        x, y, yaw = self.route.poses(np.asarray(self.s0 + self.speed * t))
-        return float(x), float(y), float(yaw)
 
 
 @dataclass(frozen=True)
@@ -65,11 +35,6 @@ class SceneSpec:
 def _segment_at(town: Town, road_index: int, s: float) -> Segment:
     segs = [seg for seg in town.segments if seg.road == road_index]
     return min(segs, key=lambda seg: 0.0 if seg.s0 <= s <= seg.s1 else min(abs(s - seg.s0), abs(s - seg.s1)))
-
-
-def _lane_xy(road: Road, s: float, direction: int, lane: int, extra: float = 0.0) -> np.ndarray:
-    off = road.lane_offset(direction, lane)
-    return road.point(s, off + np.sign(off) * extra)
 
 
 def _works(out: AgentList, road: Road, seg: Segment, centre: float, direction: int) -> None:
@@ -123,49 +88,6 @@ def _parked_cycle(out: AgentList, road: Road, s: float, direction: int, name: st
             "cycle.without_rider", out.size(name, h=1.1 if name == "bicycle" else 1.3))
 
 
-def _straight_route(road: Road, direction: int, lane: int, s_now: float, back: float = 30.0) -> Route:
-    heading = road.heading(direction)
-    points = np.stack([_lane_xy(road, s_now - direction * back, direction, lane), _lane_xy(road, s_now + direction * 500.0, direction, lane)])
-    return Route.make(points, np.array([heading, heading]))
-
-
-def _turn_route(town: Town, road: Road, direction: int, lane: int, s_now: float, right: bool, back: float = 30.0) -> Route | None:
-    """The route from ``back`` m behind s_now in a lane that turns right (from the kerb lane, into
-    the kerb lane) or left (from the inner lane, into the inner lane) at the next intersection."""
-    crossing = [r for r in town.roads if r.axis != road.axis and (r.centre - direction * r.half_width - s_now) * direction > 1.0]
-    if not crossing:
-        return None
-    other = min(crossing, key=lambda r: abs(r.centre - s_now))
-    heading = road.heading(direction)
-    new_heading = heading + (-math.pi / 2 if right else math.pi / 2)
-    new_dir = 1 if math.cos(other.heading(1) - new_heading) > 0.5 else -1
-    new_lane = other.lanes - 1 if right else 0
-    u_a = np.array([math.cos(heading), math.sin(heading)])
-    u_b = np.array([math.cos(new_heading), math.sin(new_heading)])
-    start = _lane_xy(road, s_now, direction, lane)
-    entry = _lane_xy(road, other.centre - direction * other.half_width, direction, lane)
-    exit_ = _lane_xy(other, road.centre + new_dir * road.half_width, new_dir, new_lane)
-    corner = entry + u_a * float(np.dot(exit_ - entry, u_a))  # where the two lane lines cross
-    radius = min(float(np.linalg.norm(corner - entry)), float(np.linalg.norm(exit_ - corner)))
-    radius = max(radius, 6.0)  # tight right turns start on the crossing, as drivers do
-    t1, t2 = corner - radius * u_a, corner + radius * u_b
-    if float(np.dot(t1 - start, u_a)) < 0:
-        return None
-    centre = t1 + radius * np.array([-u_a[1], u_a[0]]) * (-1 if right else 1)
-    a0 = math.atan2(t1[1] - centre[1], t1[0] - centre[0])
-    sweep = np.linspace(0.0, -math.pi / 2 if right else math.pi / 2, 24)
-    arc = centre + radius * np.stack([np.cos(a0 + sweep), np.sin(a0 + sweep)], -1)
-    points = np.concatenate([(start - back * u_a)[None], arc, (t2 + 200.0 * u_b)[None]])
-    return Route.make(points, np.concatenate([[heading], heading + sweep, [new_heading]]))
-
-
-def _turn_path(town: Town, road: Road, direction: int, lane: int, s_now: float, speed: float, times: np.ndarray,
-               right: bool) -> np.ndarray | None:
-    """(S, 3) path at ``times`` of a vehicle at s_now that turns at the next intersection, or None."""
-    route = _turn_route(town, road, direction, lane, s_now, right, back=0.0)
-    return None if route is None else route.poses(speed * times)
-
-
 def _lane_traffic(out: AgentList, town: Town, road: Road, seg: Segment, direction: int, lane: int, density: float) -> None:
     """Moving traffic, a queue at the next intersection, or (kerb lane) parked vehicles."""
     rng = out.rng
@@ -180,7 +102,7 @@ def _lane_traffic(out: AgentList, town: Town, road: Road, seg: Segment, directio
             name = str(rng.choice(mix))
             if name == "bicycle":  # a cyclist keeps to the kerb side of the lane at cycling speed
                 if lane == road.lanes - 1:
-                    out.add(name, _lane_xy(road, s, direction, lane, 1.0), heading, min(speed, 5.0), "cycle.with_rider",
+                    out.add(name, lane_xy(road, s, direction, lane, 1.0), heading, min(speed, 5.0), "cycle.with_rider",
                             out.size("bicycle", h=1.7))
                 s += 4.0 + float(rng.uniform(8, 30)) / density
                 continue
@@ -189,17 +111,17 @@ def _lane_traffic(out: AgentList, town: Town, road: Road, seg: Segment, directio
                 s_truck = s + 12.3 / 2 + 0.6 + lwh[0] / 2
                 if direction < 0:
                     s_truck = s - 12.3 / 2 - 0.6 - lwh[0] / 2
-                out.add("truck", _lane_xy(road, s_truck, direction, lane), heading, speed, "vehicle.moving", lwh)
+                out.add("truck", lane_xy(road, s_truck, direction, lane), heading, speed, "vehicle.moving", lwh)
             h = 1.6 if name == "motorcycle" else None
             attribute = "cycle.with_rider" if name == "motorcycle" else "vehicle.moving"
             turn = None
             if name in ("car", "motorcycle") and rng.random() < 0.4:  # kerb lane turns right, inner lane left
                 right = lane == road.lanes - 1 and (road.lanes > 1 or rng.random() < 0.5)
-                turn = _turn_path(town, road, direction, lane, s, speed, out.times, right)
+                turn = turn_path(town, road, direction, lane, s, speed, out.times, right)
             if turn is not None:
                 lwh = out.add_path(name, turn, attribute, out.size(name, h=h))
             else:
-                lwh = out.add(name, _lane_xy(road, s, direction, lane), heading, speed, attribute, out.size(name, h=h))
+                lwh = out.add(name, lane_xy(road, s, direction, lane), heading, speed, attribute, out.size(name, h=h))
             s += lwh[0] + (20.0 if name == "trailer" else 0.0) + float(rng.uniform(6, 30)) / density
     elif mode == "queue":
         s_front = hi - 1.0 if direction > 0 else lo + 1.0
@@ -207,7 +129,7 @@ def _lane_traffic(out: AgentList, town: Town, road: Road, seg: Segment, directio
             name = str(rng.choice(["car"] * 6 + ["truck", "bus", "motorcycle"]))
             lwh = out.size(name, h=1.6 if name == "motorcycle" else None)
             centre = s_front - direction * lwh[0] / 2
-            out.add(name, _lane_xy(road, centre, direction, lane), heading, 0.0,
+            out.add(name, lane_xy(road, centre, direction, lane), heading, 0.0,
                     "cycle.with_rider" if name == "motorcycle" else "vehicle.stopped", lwh)
             s_front = centre - direction * (lwh[0] / 2 + float(rng.uniform(1.5, 3.5)))
     else:
@@ -217,7 +139,7 @@ def _lane_traffic(out: AgentList, town: Town, road: Road, seg: Segment, directio
             lwh = out.size(name, h=1.3 if name == "motorcycle" else None)
             if s + lwh[0] > hi:
                 break
-            out.add(name, _lane_xy(road, s + lwh[0] / 2, direction, lane, 0.4), heading, 0.0,
+            out.add(name, lane_xy(road, s + lwh[0] / 2, direction, lane, 0.4), heading, 0.0,
                     "cycle.without_rider" if name == "motorcycle" else "vehicle.parked", lwh)
             s += lwh[0] + float(rng.uniform(1.0, 12.0)) / density
 
@@ -242,13 +164,13 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
     ego_yaw = road.heading(direction)
     route = None
     if rng.random() < 0.5:  # turn at the next intersection, starting the turn 60 % into the scene
-        route = _turn_route(town, road, direction, lane, s_start, right=lane == 1)
+        route = turn_route(town, road, direction, lane, s_start, right=lane == 1)
         if route is not None:
             to_turn = float(np.dot(route.points[1] - route.points[0], [math.cos(ego_yaw), math.sin(ego_yaw)])) - 30.0
             s_start += direction * (to_turn - 0.6 * length)
-            route = _turn_route(town, road, direction, lane, s_start, right=lane == 1)
+            route = turn_route(town, road, direction, lane, s_start, right=lane == 1)
     s_mid = s_start + direction * length / 2
-    ego = EgoPath(route or _straight_route(road, direction, lane, s_start), 30.0, speed)
+    ego = EgoPath(route or straight_route(road, direction, lane, s_start), 30.0, speed)
 
     out = AgentList(rng, duration)
     out.add_path("car", ego.route.poses(ego.s0 + speed * out.times), "vehicle.moving", np.array(EGO_LWH) + [2.0, 0.6, 0.0])
@@ -262,13 +184,13 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
     for name, gap in (("truck", 0.0), ("trailer", 0.6)):
         lwh = out.size(name)
         s_next += direction * (previous / 2 + gap + lwh[0] / 2)
-        out.add(name, _lane_xy(road, s_next, -direction, 0), road.heading(-direction), convoy_speed, "vehicle.moving", lwh)
+        out.add(name, lane_xy(road, s_next, -direction, 0), road.heading(-direction), convoy_speed, "vehicle.moving", lwh)
         previous = lwh[0]
     # A bus in the ego's other lane, a little ahead, at about the ego's speed.
     s_bus = s_start + direction * float(rng.uniform(10.0, 22.0))
-    out.add("bus", _lane_xy(road, s_bus, direction, 1 - lane), ego_yaw, speed * float(rng.uniform(0.85, 1.1)), "vehicle.moving")
+    out.add("bus", lane_xy(road, s_bus, direction, 1 - lane), ego_yaw, speed * float(rng.uniform(0.85, 1.1)), "vehicle.moving")
     # A motorcyclist in the ego's other lane, catching up from behind.
-    out.add("motorcycle", _lane_xy(road, s_start - direction * float(rng.uniform(8.0, 16.0)), direction, 1 - lane), ego_yaw,
+    out.add("motorcycle", lane_xy(road, s_start - direction * float(rng.uniform(8.0, 16.0)), direction, 1 - lane), ego_yaw,
             speed * float(rng.uniform(1.0, 1.2)), "cycle.with_rider", out.size("motorcycle", h=1.6))
     # A cyclist riding on the walkway, parked cycles by the kerb, people on both walkways.
     side = int(rng.choice([1, -1]))
