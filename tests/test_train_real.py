@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -28,12 +29,14 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_train_command_writes_checkpoint_and_log(world: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "run"
     args = ["train", "--config", "tiny", "--data", str(world), "--out", str(out),
-            *sum((["--set", item] for item in SMALL[len(OVERRIDES):] + OVERRIDES), []), "--set", "train.max_steps=2",
+            *sum((["--set", item] for item in SMALL if not item.startswith("data.version")), []),  # version guessed
+            "--set", "train.max_steps=2",
             "--set", "train.eval_every=0"]
     assert main(args) == 0
     assert "checkpoint:" in capsys.readouterr().out
     cfg, state = load_checkpoint(out)
     assert state["step"] == 2 and cfg.train.max_steps == 2 and cfg.data.dataroot == str(world)
+    assert cfg.data.version == "v1.0-handmade"
     records = [r for r in read_log(out / "log.jsonl") if r["kind"] == "train"]
     assert [r["step"] for r in records] == [1, 2]
     assert {"det.car.heatmap", "det.car.box", "loss", "lr", "samples_per_s"} <= set(records[0])
@@ -45,17 +48,19 @@ def test_train_command_writes_checkpoint_and_log(world: Path, tmp_path: Path, ca
     assert "train.lr: 0.0005 here, 0.001 in the checkpoint" in capsys.readouterr().err
 
 
-def test_seg_frozen_trains_the_segmentation_head_only(world: Path, tmp_path: Path) -> None:
-    cfg = load_run_config("tiny", [*SMALL, f"data.dataroot={world}", "model.seg_head=true", "train.mode=seg_frozen",
-                                   "train.max_steps=2", "train.eval_every=0"])
-    trained = load_checkpoint(train(cfg, tmp_path))[1]["model"]
+def test_seg_frozen_stage_starts_from_detection_and_trains_the_segmentation_head_only(world: Path, tmp_path: Path) -> None:
+    base = [*SMALL, f"data.dataroot={world}", "train.max_steps=1", "train.eval_every=0"]
+    detection = train(load_run_config("tiny", base), tmp_path / "det")
+    cfg = load_run_config("tiny", [*base, "model.seg_head=true", "train.mode=seg_frozen", f"train.init_from={detection}"])
+    trained = load_checkpoint(train(cfg, tmp_path / "seg"))[1]["model"]
+    initial = load_checkpoint(detection)[1]["model"]
+    assert set(trained) - set(initial) and all(k.startswith("seg_head.") for k in set(trained) - set(initial))
+    assert all(torch.equal(initial[k], trained[k]) for k in initial)  # frozen, BatchNorm statistics included
     from ego3rt.model import build_model
 
     seed_everything(cfg.train.seed)  # the loop builds the model right after this seeding
-    initial = build_model(cfg).state_dict()
-    changed = {k for k in initial if not torch.equal(initial[k], trained[k])}
-    assert changed and all(k.startswith("seg_head.") for k in changed)  # BatchNorm statistics too
-    assert any(k.endswith("weight") for k in changed)
+    fresh = build_model(cfg).state_dict()
+    assert any(not torch.equal(fresh[k], trained[k]) for k in trained if k.startswith("seg_head.") and k.endswith("weight"))
 
 
 def test_mode_without_its_head_is_refused(world: Path, tmp_path: Path) -> None:
@@ -66,21 +71,39 @@ def test_mode_without_its_head_is_refused(world: Path, tmp_path: Path) -> None:
         train(cfg, tmp_path)
 
 
-@pytest.mark.slow
-def test_overfits_one_batch_to_devkit_map_near_one(world: Path, tmp_path: Path) -> None:
-    """Both samples of the hand-made training scene as one batch, every step; then the devkit on that split."""
-    cfg = load_run_config("tiny", [*OVERRIDES, f"data.dataroot={world}", "data.val_split=hm_train", "data.photometric=false",
-                                   "train.augment.enabled=false", "train.batch_size=2", "train.workers=0",
-                                   "train.progress=false", "train.log_every=10", "train.warmup_steps=5", "train.lr=2e-3",
-                                   "train.min_lr=2e-4", f"train.max_steps={OVERFIT_STEPS}", f"train.eval_every={OVERFIT_STEPS}"])
-    best = train(cfg, tmp_path)
-    metrics = load_checkpoint(best)[1]["metrics"]
-    assert metrics["mAP"] > 0.9, metrics
-    records = [r for r in read_log(tmp_path / "log.jsonl") if r["kind"] == "train"]
-    assert records[-1]["loss"] < 0.2 * records[0]["loss"]
+@pytest.fixture(scope="module")
+def one_sample_world(tmp_path_factory: pytest.TempPathFactory):
+    """A synthetic world whose training split is ONE sample (of every class), sparse enough to memorise."""
+    from ego3rt.synth import generate, load_synth_config
+
+    synth = load_synth_config("tiny", ["samples_per_scene=1", "agent_density=0.1"])
+    return generate(tmp_path_factory.mktemp("one") / "world", synth), synth
 
 
 OVERFIT_STEPS = 150
+
+
+@pytest.mark.slow
+def test_overfits_one_batch_to_devkit_map_near_one(one_sample_world, tmp_path: Path) -> None:
+    """One sample, every step; then the devkit scores the model on that same sample."""
+    world, synth = one_sample_world
+    cfg = load_run_config("tiny", [f"data.dataroot={world.dataroot}", f"data.version={world.version}",
+                                   f"data.train_split={synth.train_split}", f"data.val_split={synth.train_split}",
+                                   "data.resize_hw=[112, 200]", "data.photometric=false", "train.augment.enabled=false",
+                                   "train.workers=0", "train.progress=false", "train.log_every=10", "train.warmup_steps=5",
+                                   "train.lr=2e-3", "train.min_lr=2e-4", f"train.max_steps={OVERFIT_STEPS}",
+                                   f"train.eval_every={OVERFIT_STEPS}"])
+    best = train(cfg, tmp_path)
+    assert load_checkpoint(best)[1]["step"] == OVERFIT_STEPS
+    metrics = json.loads(next((tmp_path / "eval").glob("step_*/metrics.json")).read_text())["detection"]
+    # mAP averages all 10 classes; the devkit gives a class without ground truth (after its range
+    # filter) AP 0, so average the classes that have some. Traffic cones standing closer than a
+    # 3 m cell share heatmap peaks, which caps their AP (about 0.6 here; the rest reach 0.99).
+    with_gt = set().union(*(region["classes_with_gt"] for region in metrics["regions"].values()))
+    aps = {name: metrics["per_class"][name]["AP"] for name in with_gt}
+    assert len(with_gt) >= 6 and sum(aps.values()) / len(aps) > 0.9, aps
+    records = [r for r in read_log(tmp_path / "log.jsonl") if r["kind"] == "train"]
+    assert records[-1]["loss"] < 0.1 * records[0]["loss"]
 
 
 @pytest.mark.slow

@@ -17,7 +17,7 @@ HELP = "train a preset on a nuScenes-format data root (torchrun for several devi
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
     parser.add_argument("--data", required=True, metavar="DIR", help="nuScenes-format data root (sets data.dataroot)")
-    parser.add_argument("--version", default=None, help="table folder under --data (sets data.version; default: the preset's)")
+    parser.add_argument("--version", default=None, help="table folder under --data (sets data.version; default: the preset's, else the only one)")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="run directory: checkpoints, log.jsonl, tensorboard/ (default runs/<preset>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly where it stopped")
@@ -35,6 +35,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--data {data}: not a directory")
     overrides = [f"data.dataroot={data}", *([f"data.version={args.version}"] if args.version else []), *args.overrides]
     cfg = load_run_config(args.config, overrides)
+    if not args.version and not (data / cfg.data.version).is_dir():  # e.g. a synthetic world's v1.0-synth
+        from ego3rt.eval.devkit import guess_version
+
+        cfg = load_run_config(args.config, [*overrides, f"data.version={guess_version(data)}"])
     out = args.out or Path("runs") / (Path(args.config).stem if args.config else "default")
     best = train(cfg, out, resume=args.resume)
     if os.environ.get("RANK", "0") == "0":  # torchrun's rank; one line per run, not per process
