@@ -1,13 +1,13 @@
 """One scene's ego drive and agents, placed where they belong in the town.
 
 The ego drives along a lane of a two-lane-per-direction road, turning at an intersection in
-about half the scenes (:mod:`ego3rt.synth.routes`). Every scene has, near
-the ego: road works in the opposite kerb lane (barriers, cones, a construction vehicle, workers),
-a truck with a trailer that has just passed it, a bus and a motorcyclist in its other lane, a
-cyclist, pedestrians, parked bicycles and a motorcycle on the walkways. Elsewhere: lanes of
-moving (some turning) or queued traffic, kerb parking, carparks (some angled), pedestrians
-walking, standing or sitting on walkways and crossings, cyclists. Agents that would collide
-(checked every 0.1 s) with the ego or an earlier agent are dropped.
+about half the scenes (:mod:`ego3rt.synth.routes`). Every scene has, near the ego: road works
+in the opposite kerb lane (barriers, cones, a construction vehicle, workers), a truck with a
+trailer that has just passed it, a bus ahead and a truck behind in its lane, a motorcyclist in
+its other lane, a cyclist, pedestrians, parked bicycles and a motorcycle on the walkways.
+Elsewhere: lanes of moving (some turning) or queued traffic, kerb parking, carparks (some
+angled), pedestrians walking, standing or sitting on walkways and crossings, cyclists. Agents
+that would collide (checked every 0.1 s) with the ego or an earlier agent are dropped.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from ego3rt.synth.town import CROSSING_WIDTH, WALKWAY_WIDTH, Road, Segment, Town
 
 KEY_FRAME_PERIOD = 0.5  # s (2 Hz)
 NEAR = 75.0  # m: agents that never come this close to the ego are not spawned
+PARKED_YAW_SD = math.radians(2.5)  # parked vehicles are not quite aligned with the kerb or slot
 
 
 @dataclass(frozen=True)
@@ -139,8 +140,8 @@ def _lane_traffic(out: AgentList, town: Town, road: Road, seg: Segment, directio
             lwh = out.size(name, h=1.3 if name == "motorcycle" else None)
             if s + lwh[0] > hi:
                 break
-            out.add(name, lane_xy(road, s + lwh[0] / 2, direction, lane, 0.4), heading, 0.0,
-                    "cycle.without_rider" if name == "motorcycle" else "vehicle.parked", lwh)
+            out.add(name, lane_xy(road, s + lwh[0] / 2, direction, lane, 0.4), heading + float(rng.normal(0.0, PARKED_YAW_SD)),
+                    0.0, "cycle.without_rider" if name == "motorcycle" else "vehicle.parked", lwh)
             s += lwh[0] + float(rng.uniform(1.0, 12.0)) / density
 
 
@@ -186,9 +187,12 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
         s_next += direction * (previous / 2 + gap + lwh[0] / 2)
         out.add(name, lane_xy(road, s_next, -direction, 0), road.heading(-direction), convoy_speed, "vehicle.moving", lwh)
         previous = lwh[0]
-    # A bus in the ego's other lane, a little ahead, at about the ego's speed.
-    s_bus = s_start + direction * float(rng.uniform(10.0, 22.0))
-    out.add("bus", lane_xy(road, s_bus, direction, 1 - lane), ego_yaw, speed * float(rng.uniform(0.85, 1.1)), "vehicle.moving")
+    # A bus ahead in the ego's lane, a little faster than the ego (beside it, it would hide the works).
+    s_bus = s_start + direction * float(rng.uniform(15.0, 25.0))
+    out.add("bus", lane_xy(road, s_bus, direction, lane), ego_yaw, speed * float(rng.uniform(1.0, 1.1)), "vehicle.moving")
+    # A truck following the ego in its lane (a trailer can hide its own truck from the ego).
+    s_truck = s_start - direction * float(rng.uniform(13.0, 20.0))
+    out.add("truck", lane_xy(road, s_truck, direction, lane), ego_yaw, speed * float(rng.uniform(0.92, 1.0)), "vehicle.moving")
     # A motorcyclist in the ego's other lane, catching up from behind.
     out.add("motorcycle", lane_xy(road, s_start - direction * float(rng.uniform(8.0, 16.0)), direction, 1 - lane), ego_yaw,
             speed * float(rng.uniform(1.0, 1.2)), "cycle.with_rider", out.size("motorcycle", h=1.6))
@@ -223,13 +227,16 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
             name = str(rng.choice(["car"] * 10 + ["truck", "trailer"]))
             lwh = out.size(name)
             if name != "trailer" and lwh[0] < 5.4:
-                out.add(name, (x, y), yaw + float(rng.choice([0.0, math.pi])), 0.0, "vehicle.parked", lwh)
+                out.add(name, (x, y), yaw + float(rng.choice([0.0, math.pi]) + rng.normal(0.0, PARKED_YAW_SD)), 0.0,
+                        "vehicle.parked", lwh)
     for si, other in enumerate(town.segments):
         other_road = town.roads[other.road]
         for d in (1, -1):
             for k in range(other_road.lanes):
                 if other.road == ri and (d == -direction) and (k == 0 or other == seg):
                     continue  # the convoy's lane and the road works' segment
+                if other == seg and d == direction and k == 0 and lane == 1:
+                    continue  # traffic beside the ego there would hide the road works
                 _lane_traffic(out, town, other_road, other, d, k, density)
 
     fine = np.arange(0.0, duration + 1e-9, 0.1)  # collisions are checked every 0.1 s, not only at key frames
