@@ -136,3 +136,30 @@ def test_torchrun_module_two_gloo_processes_match_one(world: Path, tmp_path: Pat
     logs = [[r[key] for r in read_log(tmp_path / run / "log.jsonl") if r["kind"] == "train" for key in ("loss", "grad_norm")]
             for run in ("two", "one")]
     assert len(logs[0]) == 6 and logs[0] == pytest.approx(logs[1], rel=1e-5)  # rank-averaged losses
+
+
+def test_resume_is_exact_with_augmentation_and_photometric_distortion(world: Path, tmp_path: Path) -> None:
+    """Real data pipeline and BEV augmentation (random, main process): 3 steps straight == 1, crash, resume."""
+    from dataclasses import replace
+
+    from ego3rt.train.parts import ego3rt_parts
+
+    cfg = load_run_config("tiny", [*SMALL, f"data.dataroot={world}", "data.photometric=true", "train.augment.enabled=true",
+                                   "train.max_steps=3", "train.checkpoint_every=1", "train.eval_every=0"])
+    parts = ego3rt_parts()
+    train(cfg, tmp_path / "straight", parts=parts)
+    calls = {"n": 0}
+
+    def crash_in_step_2(model, batch, device, cfg):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise RuntimeError("killed")
+        return parts.losses(model, batch, device, cfg)
+
+    with pytest.raises(RuntimeError, match="killed"):
+        train(cfg, tmp_path / "resumed", parts=replace(parts, losses=crash_in_step_2))
+    assert load_checkpoint(tmp_path / "resumed" / "last")[1]["step"] == 1  # mid epoch 0 (2 samples, batch 1)
+    train(cfg, tmp_path / "resumed", resume=True, parts=parts)
+    a = load_checkpoint(tmp_path / "straight" / "last")[1]["model"]
+    b = load_checkpoint(tmp_path / "resumed" / "last")[1]["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
