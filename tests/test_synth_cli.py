@@ -61,6 +61,15 @@ def test_malformed_rig(tmp_path, capsys, rig_file, edit, named):
     assert _leftovers(tmp_path) == ["rig.json"]
 
 
+def test_out_is_a_file_and_bad_version(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    code, err = _run(capsys, "--out", str(tmp_path / "file"), *SMALL)
+    assert code == 2 and "--out" in err and "not a directory" in err
+    code, err = _run(capsys, "--out", str(tmp_path / "w"), "--version", "a/b", *SMALL)
+    assert code == 2 and "--version" in err
+    assert _leftovers(tmp_path) == ["file"]
+
+
 def test_unreadable_rig(tmp_path, capsys):
     code, err = _run(capsys, "--out", str(tmp_path / "w"), "--rig", str(tmp_path / "missing.json"), *SMALL)
     assert code == 2 and "--rig" in err and "missing.json" in err
