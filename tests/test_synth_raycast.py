@@ -78,3 +78,14 @@ def test_lidar_windows_lose_no_point(world):
     everything = cast(origin, dirs, solids.boxes, [(slice(None), slice(None))] * len(solids.boxes), max_t=70.0)
     assert (culled.index == everything.index).all()
     assert (culled.index >= 0).sum() > 500
+
+
+def test_shadow_falls_away_from_the_sun():
+    from ego3rt.synth.shadows import in_agent_shadows, shadow_polygons
+
+    sun = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)  # 45 deg up, towards +x
+    box = Boxes.from_boxes(np.array([[0.0, 0.0, 1.0, 2.0, 1.0, 2.0, 0.0]]))  # 2 m tall, x in [-1, 1]
+    (poly,) = shadow_polygons(box, sun)
+    assert poly[:, 0].min() == pytest.approx(-3.0) and poly[:, 0].max() == pytest.approx(1.0)
+    points = np.array([[-2.9, 0.0], [-3.1, 0.0], [1.2, 0.0], [-2.0, 0.45], [-2.0, 0.55]])
+    assert in_agent_shadows(points, [poly]).tolist() == [True, False, False, True, False]

@@ -53,6 +53,16 @@ class Ground:
         out[inside] = self.labels[iy[inside], ix[inside]]
         return out
 
+    def lookup_mask(self, xy: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Values (...) of a bool raster ``mask`` (shaped like labels) at global points xy (..., 2); False outside."""
+        ix = np.floor((xy[..., 0] - self.origin[0]) / RES).astype(np.int64)
+        iy = np.floor((xy[..., 1] - self.origin[1]) / RES).astype(np.int64)
+        rows, cols = mask.shape
+        inside = (ix >= 0) & (ix < cols) & (iy >= 0) & (iy < rows)
+        out = np.zeros(xy.shape[:-1], dtype=bool)
+        out[inside] = mask[iy[inside], ix[inside]]
+        return out
+
     def colour(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """RGB (..., 3) float32 and labels (...) of the ground at global points xy (..., 2)."""
         labels = self.lookup(xy)

@@ -15,6 +15,7 @@ import numpy as np
 
 from ego3rt.synth.ground import Ground
 from ego3rt.synth.raycast import GROUND, Boxes, Hits, Window, cast
+from ego3rt.synth.shadows import SHADE, in_agent_shadows
 
 BUILDING, VEHICLE, PEDESTRIAN, RIDER, CYCLE, CONE, BARRIER = range(7)  # surface styles
 
@@ -29,6 +30,8 @@ class Solids:
     num_agents: int
     ground: Ground
     sun: np.ndarray  # (3,) unit vector towards the sun
+    building_shadows: np.ndarray | None = None  # (rows, cols) bool on the ground raster's cells
+    agent_shadows: tuple[np.ndarray, ...] = ()  # per agent its ground shadow polygon (P, 2)
 
 
 def camera_rays(intrinsic: np.ndarray, global_from_cam: np.ndarray, size_wh: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -117,7 +120,12 @@ def shade(solids: Solids, origin: np.ndarray, dirs: np.ndarray, hits: Hits) -> n
     if ground.any():
         t = hits.t[ground]
         xy = origin[:2] + t[:, None] * dirs[ground][:, :2]
-        rgb[ground] = solids.ground.colour(xy)[0] * np.float32(0.45 + 0.55 * solids.sun[2])
+        light = np.full(len(xy), 0.45 + 0.55 * solids.sun[2], dtype=np.float32)
+        shadow = in_agent_shadows(xy, solids.agent_shadows)
+        if solids.building_shadows is not None:
+            shadow |= solids.ground.lookup_mask(xy, solids.building_shadows)
+        light[shadow] *= SHADE
+        rgb[ground] = solids.ground.colour(xy)[0] * light[:, None]
     box = hits.index >= 0
     if box.any():
         normal = hits.normal[box]

@@ -9,7 +9,7 @@ camera sees them from the ego pose at its own timestamp (rig offsets), as the de
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -19,6 +19,7 @@ from ego3rt.synth.agents import Agents
 from ego3rt.synth.config import SynthConfig
 from ego3rt.synth.ground import Ground, build_ground
 from ego3rt.synth.raycast import Boxes
+from ego3rt.synth.shadows import building_shadow_raster, shadow_polygons
 from ego3rt.synth.render import BARRIER, BUILDING, CONE, CYCLE, PEDESTRIAN, RIDER, VEHICLE, Solids
 from ego3rt.synth.town import Town, build_town
 from ego3rt.synth.traffic import KEY_FRAME_PERIOD, SceneSpec, build_scene
@@ -69,6 +70,7 @@ def _styles(agents: Agents) -> np.ndarray:
 @dataclass
 class SynthWorld:
     cfg: SynthConfig
+    _shadow_cache: tuple[int, np.ndarray] | None = field(default=None, repr=False)
 
     @cached_property
     def rig(self) -> RigSpec:
@@ -128,14 +130,27 @@ class SynthWorld:
         b = self.town.buildings
         buildings = np.concatenate([b, np.zeros((len(b), 1))], -1)  # cx cy cz l w h yaw=0
         boxes = np.concatenate([spec.agents.boxes_at(sample * KEY_FRAME_PERIOD), buildings])
+        all_boxes = Boxes.from_boxes(boxes)
+        sun = self.sun(scene)
+        agents = Boxes(all_boxes.centre[: len(spec.agents)], all_boxes.half[: len(spec.agents)], all_boxes.rotation[: len(spec.agents)])
         return Solids(
-            boxes=Boxes.from_boxes(boxes),
+            boxes=all_boxes,
             colour=np.concatenate([spec.agents.colour, self.building_colours]).astype(np.float32),
             style=np.concatenate([_styles(spec.agents), np.full(len(b), BUILDING)]),
             num_agents=len(spec.agents),
             ground=self.ground,
-            sun=self.sun(scene),
+            sun=sun,
+            building_shadows=self._building_shadows(scene),
+            agent_shadows=tuple(shadow_polygons(agents, sun)) if len(spec.agents) else (),
         )
+
+    def _building_shadows(self, scene: int) -> np.ndarray:
+        """The buildings' shadow raster of a scene's sun (the last scene's is kept)."""
+        if self._shadow_cache is None or self._shadow_cache[0] != scene:
+            b = self.town.buildings
+            boxes = Boxes.from_boxes(np.concatenate([b, np.zeros((len(b), 1))], -1))
+            self._shadow_cache = (scene, building_shadow_raster(self.ground, boxes, self.sun(scene)))
+        return self._shadow_cache[1]
 
     def class_counts(self, scene: int) -> dict[str, int]:
         names = self.scene(scene).agents.class_names()
