@@ -7,6 +7,7 @@ encoding (JPEG, .pcd.bin) of a few key frames of one scene, excluding the town s
 
     .venv/bin/python benchmarks/bench_synth.py                      # 352x198 and 1600x900
     .venv/bin/python benchmarks/bench_synth.py --sizes 352x198 704x396 1600x900 --samples 3 --out runs/bench/synth.json
+    .venv/bin/python benchmarks/bench_synth.py --demo      # also the whole demo preset, written to a temp dir
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ def main() -> int:
     parser.add_argument("--sizes", nargs="+", default=["352x198", "1600x900"], help="WxH image sizes; the first is the reference")
     parser.add_argument("--samples", type=int, default=3, help="key frames timed per size")
     parser.add_argument("--out", default="runs/bench/synth.json")
+    parser.add_argument("--demo", action="store_true", help="also time generating the whole demo preset")
     args = parser.parse_args()
 
     import torch
@@ -73,9 +75,22 @@ def main() -> int:
     for row in rows:
         print(f"{row['size']:>10} {row['cpu_s_per_sample']:>13.3f} {row['wall_s_per_sample']:>14.3f} {row['samples_per_s_cpu']:>16.2f} "
               f"{row['time_ratio_to_ref']:>11.2f} {row['pixel_ratio_to_ref']:>13.2f}")
+    demo = None
+    if args.demo:
+        import tempfile
+
+        from ego3rt.synth import generate
+
+        cfg = load_synth_config("demo")
+        with tempfile.TemporaryDirectory() as tmp:
+            wall = time.perf_counter()
+            generate(Path(tmp) / "demo", cfg)
+            wall = time.perf_counter() - wall
+        demo = {"scenes": cfg.scenes, "samples": cfg.scenes * cfg.samples_per_scene, "workers": cfg.workers, "wall_s": wall}
+        print(f"demo preset: {demo['samples']} samples in {wall:.1f} s wall ({cfg.workers} workers)")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"benchmark": "synth", "cameras": 6, "lidar_rays": 32 * 1084, "rows": rows,
+    out.write_text(json.dumps({"benchmark": "synth", "cameras": 6, "lidar_rays": 32 * 1084, "rows": rows, "demo": demo,
                                "numpy": np.__version__}, indent=1))
     print(f"wrote {out}")
     return 0
