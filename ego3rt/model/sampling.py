@@ -42,10 +42,14 @@ def deformable_aggregate(values: list[Tensor], locations: Tensor, weights: Tenso
                          f"got {tuple(locations.shape)} and {tuple(weights.shape)}")
     out = None
     for level, value in enumerate(values):
-        samples = sample_bilinear(value, locations[:, :, level], wrap_x)  # m c p k
-        term = torch.einsum("mcpk,mpk->mcp", samples, weights[:, :, level])
-        out = term if out is None else out + term
-    return out.contiguous()
+        # Point-major grid: samples (M, C, K, P) keep P contiguous, so the weighted sum over the few
+        # points is K strided multiply-adds, with no permuted copy of the samples.
+        samples = sample_bilinear(value, locations[:, :, level].transpose(1, 2), wrap_x)  # m c k p
+        w = weights[:, :, level].transpose(1, 2)  # m k p
+        for k in range(samples.shape[2]):
+            term = samples[:, :, k] * w[:, None, k]
+            out = term if out is None else out + term
+    return out
 
 
 def offset_bias_pattern(heads: int, points: int) -> Tensor:
