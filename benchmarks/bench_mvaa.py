@@ -68,7 +68,7 @@ def measure_one(impl: str, mode: str, fraction: float, repeats: int, threads: in
     value_grads = [torch.ones(1, 6 * 256 * (928 // st) * (1504 // st)).view(6 * 8, 32, 928 // st, 1504 // st) for st in (8, 16, 32)]
     base = rss_kb()
     times = []
-    for _ in range(repeats):
+    for _ in range(repeats + 1):  # the first run warms the allocator up and is not timed
         start = time.perf_counter()
         with torch.set_grad_enabled(mode != "forward"):
             if impl == "shared":  # the value projection of every pixel, which both implementations need
@@ -89,7 +89,7 @@ def measure_one(impl: str, mode: str, fraction: float, repeats: int, threads: in
             f.grad = None
         mvaa.zero_grad(set_to_none=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"impl": impl, "mode": mode, "seconds": statistics.median(times), "peak_extra_mb": (peak - base) / 1024,
+    return {"impl": impl, "mode": mode, "seconds": statistics.median(times[1:]), "peak_extra_mb": (peak - base) / 1024,
             "checksum": checksum, **stats}
 
 
@@ -114,7 +114,7 @@ def main() -> int:
     first = rows[0]
     print(f"MVAA, {first['eyes']} eyes x 6 cameras x 3 scales (1504x928, strides 8/16/32), 8 heads, 3 points, 256 ch; "
           f"{first['attended_pairs']} attended pairs of {first['dense_pairs']} ({first['seen_nowhere']} eyes seen nowhere); "
-          f"{args.threads} threads, median of {args.repeats}")
+          f"{args.threads} threads, median of {args.repeats} after one warm-up run")
     print(f"{'mode':<18} {'impl':<7} {'time s':>8} {'peak MB':>9} {'speed-up':>9} {'memory':>8}  same output")
     result = {"fraction": args.fraction, "threads": args.threads, "rows": rows, "ratios": {}}
     for mode in ("forward", "forward+backward"):

@@ -152,3 +152,16 @@ def test_sample_bilinear_matches_loop_and_wraps() -> None:
     seam = torch.tensor([[[[1.0, 0.5 / 4]]]])  # x = 1.0 is half way from the last column centre to the first one's
     got = sample_bilinear(value, seam, wrap_x=True)[0, :, 0, 0]
     assert torch.allclose(got, 0.5 * (value[0, :, 0, 0] + value[0, :, 0, -1]), atol=1e-6)
+
+
+def test_aggregate_same_with_and_without_autograd() -> None:
+    from ego3rt.model.sampling import deformable_aggregate
+
+    g = torch.Generator().manual_seed(3)
+    values = [torch.randn(2, 4, 5, 6, generator=g), torch.randn(2, 4, 3, 3, generator=g)]
+    locations = torch.rand(2, 7, 2, 3, 2, generator=g)
+    weights = torch.rand(2, 7, 2, 3, generator=g)
+    with torch.no_grad():
+        plain = deformable_aggregate(values, locations, weights)
+    tracked = deformable_aggregate(values, locations, weights.requires_grad_(True))
+    assert torch.allclose(plain, tracked, atol=1e-6)

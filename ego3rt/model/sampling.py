@@ -40,16 +40,23 @@ def deformable_aggregate(values: list[Tensor], locations: Tensor, weights: Tenso
     if locations.shape[2] != len(values) or weights.shape != locations.shape[:-1]:
         raise ValueError(f"locations: expected (M, P, {len(values)}, K, 2) and weights (M, P, L, K), "
                          f"got {tuple(locations.shape)} and {tuple(weights.shape)}")
+    # Measured on CPU (benchmarks/bench_mvaa.py): with autograd, an einsum (two batched matmuls
+    # backwards) is fastest; without, point-major samples (M, C, K, P) summed by K strided
+    # multiply-adds avoid the einsum's permuted copy of the samples.
+    grad = torch.is_grad_enabled() and (weights.requires_grad or locations.requires_grad or any(v.requires_grad for v in values))
     out = None
     for level, value in enumerate(values):
-        # Point-major grid: samples (M, C, K, P) keep P contiguous, so the weighted sum over the few
-        # points is K strided multiply-adds, with no permuted copy of the samples.
-        samples = sample_bilinear(value, locations[:, :, level].transpose(1, 2), wrap_x)  # m c k p
-        w = weights[:, :, level].transpose(1, 2)  # m k p
-        for k in range(samples.shape[2]):
-            term = samples[:, :, k] * w[:, None, k]
-            out = term if out is None else out + term
-    return out
+        if grad:
+            samples = sample_bilinear(value, locations[:, :, level], wrap_x)  # m c p k
+            term = torch.einsum("mcpk,mpk->mcp", samples, weights[:, :, level])
+        else:
+            samples = sample_bilinear(value, locations[:, :, level].transpose(1, 2), wrap_x)  # m c k p
+            w = weights[:, :, level].transpose(1, 2)  # m k p
+            term = samples[:, :, 0] * w[:, None, 0]
+            for k in range(1, samples.shape[2]):
+                term += samples[:, :, k] * w[:, None, k]
+        out = term if out is None else out + term
+    return out.contiguous()
 
 
 def offset_bias_pattern(heads: int, points: int) -> Tensor:
