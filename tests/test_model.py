@@ -69,7 +69,8 @@ def test_tiny_forward_shapes() -> None:
     images, cameras = two_samples()
     out = model(images, cameras)
     h, w = cfg.grid.det.shape
-    assert out.polar.shape == (2, 64, 8, 16) and out.bev.shape == (2, 64, h, w)
+    c, rings, rays = cfg.model.embed_dim, cfg.model.eyes.rings, cfg.model.eyes.rays
+    assert out.polar.shape == (2, c, rings, rays) and out.bev.shape == (2, c, h, w)
     assert len(out.det) == len(TASK_GROUPS)
     for group, task in zip(TASK_GROUPS, out.det):
         sizes = {k: v.shape[1] for k, v in task.items()}
