@@ -172,3 +172,12 @@ def test_parameter_groups() -> None:
     assert len(backbone) + len(other) == sum(1 for p in model.parameters() if p.requires_grad)
     modules = model.representation_modules()
     assert model.image_features in modules and model.decoder in modules and model.det_head not in modules
+
+
+def test_segmentation_only_model() -> None:
+    images, cameras = two_samples()
+    model = tiny("model.det_head=false", "model.seg_head=true").eval()
+    assert model.det_head is None
+    with torch.no_grad():
+        out = model(images, cameras)
+    assert out.det == [] and out.seg.shape[:2] == (2, len(MAP_CLASSES))
