@@ -25,7 +25,7 @@ test-slow: venv
 	$(PY) -m pytest -m slow
 
 bench: venv
-	$(PY) -m benchmarks.run_all
+	$(PY) benchmarks/run_all.py
 
 clean:
 	rm -rf $(VENV) runs

@@ -4,3 +4,6 @@ grid:
   det_resolution: 0.75    # 128 x 128
 model:
   eyes: {rings: 72, rays: 192}
+
+data:
+  resize_hw: [768, 1280]

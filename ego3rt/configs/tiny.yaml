@@ -1,13 +1,13 @@
 # Tiny CPU preset: trains on a 2-core machine in minutes (not a paper configuration).
 grid:
   half_extent: 48.0
-  det_resolution: 3.0     # 32 x 32 BEV
-  seg_resolution: 1.5     # 64 x 64 map
+  det_resolution: 1.5     # 64 x 64 BEV
+  seg_resolution: 0.75    # 128 x 128 map
 model:
   embed_dim: 64
   backbone: {name: resnet18, dcn_stages: [], caffe_stride: false, frozen_stages: -1, norm_eval: false}
   image_encoder: {num_layers: 1, heads: 4, points: 2, ffn_dim: 128, dropout: 0.0}
-  eyes: {rings: 8, rays: 16, height: 0.8}
+  eyes: {rings: 20, rays: 64, height: 0.8}
   decoder:
     num_layers: 2
     self_heads: 2
@@ -22,4 +22,28 @@ model:
   heads: {det_channels: 16, seg_channels: 8}
   det_head: true
   attr_head: false
-  seg_head: false
+  seg_head: true
+
+# The synthetic world's images are used at their own size (352x198 -> squeezed 330x198 -> padded 352x224).
+data:
+  version: v1.0-synth
+  train_split: synth_train
+  val_split: synth_val
+
+# From scratch on the CPU: a short warm-up, a higher lr, and the backbone at the full lr
+# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). About 13 minutes on 2 cores.
+train:
+  mode: joint
+  epochs: 10
+  batch_size: 2
+  workers: 1
+  lr: 1.0e-3
+  min_lr: 1.0e-4
+  backbone_lr_mult: 1.0
+  warmup_steps: 40
+  eval_every: 5
+  log_every: 5
+
+# 1.5 m cells are wider than the circle-NMS radii: keep only 3x3 local maxima of the heatmap too.
+eval:
+  decode: {local_maximum: true}
