@@ -100,5 +100,6 @@ def test_model_eyes_use_the_geometry_grids() -> None:
     h, w = BEV.shape
     rect = ImaginaryEyes(EyesConfig(layout="rect", rings=h, rays=w), BEV, 9.0, dim=4)
     assert torch.allclose(rect.positions.view(h, w, 3)[..., :2], BEV.cell_centres(), atol=1e-5)
-    features = torch.randn(1, 3, h, w)
-    assert torch.allclose(rect.to_bev(features), features, atol=1e-5)
+    features = torch.randn(1, 3, h, w, generator=torch.Generator().manual_seed(0))
+    # float32 cell-centre arithmetic leaves ~1e-5 px of error; a half-cell mistake would be ~0.5.
+    assert torch.allclose(rect.to_bev(features), features, atol=1e-4)

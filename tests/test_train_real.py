@@ -50,7 +50,7 @@ def test_train_command_writes_checkpoint_and_log(world: Path, tmp_path: Path, ca
 
 def test_seg_frozen_stage_starts_from_detection_and_trains_the_segmentation_head_only(world: Path, tmp_path: Path) -> None:
     base = [*SMALL, f"data.dataroot={world}", "train.max_steps=1", "train.eval_every=0"]
-    detection = train(load_run_config("tiny", base), tmp_path / "det")
+    detection = train(load_run_config("tiny", [*base, "model.seg_head=false", "train.mode=det"]), tmp_path / "det")
     cfg = load_run_config("tiny", [*base, "model.seg_head=true", "train.mode=seg_frozen", f"train.init_from={detection}"])
     trained = load_checkpoint(train(cfg, tmp_path / "seg"))[1]["model"]
     initial = load_checkpoint(detection)[1]["model"]
@@ -66,7 +66,8 @@ def test_seg_frozen_stage_starts_from_detection_and_trains_the_segmentation_head
 def test_mode_without_its_head_is_refused(world: Path, tmp_path: Path) -> None:
     from ego3rt.errors import UserError
 
-    cfg = load_run_config("tiny", [*SMALL, f"data.dataroot={world}", "train.mode=joint", "train.max_steps=1"])
+    cfg = load_run_config("tiny", [*SMALL, f"data.dataroot={world}", "model.seg_head=false", "train.mode=joint",
+                                   "train.max_steps=1"])
     with pytest.raises(UserError, match="train.mode 'joint': needs a segmentation head"):
         train(cfg, tmp_path)
 
