@@ -18,7 +18,7 @@ from tests.test_data_world import OVERRIDES, make_world
 # Smaller than the tiny preset: 16 x 16 BEV, 64 x 112 images, 3 cameras.
 SMALL = [*OVERRIDES, "data.resize_hw=[64, 112]", "grid.det_resolution=2.0", "grid.seg_resolution=1.0",
          "train.workers=0", "train.progress=false", "train.log_every=1", "train.warmup_steps=2", "train.lr=1e-3",
-         "train.min_lr=1e-4"]
+         "train.min_lr=1e-4", "train.batch_size=1"]
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +91,7 @@ def test_overfits_one_batch_to_devkit_map_near_one(one_sample_world, tmp_path: P
     cfg = load_run_config("tiny", [f"data.dataroot={world.dataroot}", f"data.version={world.version}",
                                    f"data.train_split={synth.train_split}", f"data.val_split={synth.train_split}",
                                    "data.resize_hw=[112, 200]", "data.photometric=false", "train.augment.enabled=false",
+                                   "model.seg_head=false", "train.mode=det", "train.batch_size=1",
                                    "train.workers=0", "train.progress=false", "train.log_every=10", "train.warmup_steps=5",
                                    "train.lr=2e-3", "train.min_lr=2e-4", f"train.max_steps={OVERFIT_STEPS}",
                                    f"train.eval_every={OVERFIT_STEPS}"])
@@ -99,7 +100,7 @@ def test_overfits_one_batch_to_devkit_map_near_one(one_sample_world, tmp_path: P
     metrics = json.loads(next((tmp_path / "eval").glob("step_*/metrics.json")).read_text())["detection"]
     # mAP averages all 10 classes; the devkit gives a class without ground truth (after its range
     # filter) AP 0, so average the classes that have some. Traffic cones standing closer than a
-    # 3 m cell share heatmap peaks, which caps their AP (about 0.6 here; the rest reach 0.99).
+    # heatmap cell share peaks, which caps their AP.
     with_gt = set().union(*(region["classes_with_gt"] for region in metrics["regions"].values()))
     aps = {name: metrics["per_class"][name]["AP"] for name in with_gt}
     assert len(with_gt) >= 6 and sum(aps.values()) / len(aps) > 0.9, aps
