@@ -9,7 +9,6 @@ import torch
 
 torch.set_num_threads(1)  # tiny ops: threads only add synchronisation cost
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 RIG_FILE = Path(__file__).resolve().parents[1] / "ego3rt" / "assets" / "nuscenes_rig_n008.json"
 
 
