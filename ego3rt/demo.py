@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -26,13 +27,11 @@ def _say(message: str) -> None:
     print(f"[ego3rt demo] {message}", flush=True)
 
 
-def prepare_world(out: Path, preset: str, overrides: list[str], fresh: bool) -> tuple[Any, Any]:
-    """(World, SynthConfig): generate the world into ``out/world`` unless the same one is already there."""
+def prepare_world(out: Path, synth_cfg: Any, preset: str, fresh: bool) -> Any:
+    """Generate the world of ``synth_cfg`` into ``out/world`` unless the same one is already there."""
     from ego3rt.synth import generate
-    from ego3rt.synth.config import load_synth_config
     from ego3rt.synth.generate import World
 
-    synth_cfg = load_synth_config(preset, overrides)
     wanted = yaml.safe_dump(to_dict(synth_cfg), sort_keys=True)
     stamp = out / WORLD_STAMP
     world_dir = out / "world"
@@ -40,14 +39,14 @@ def prepare_world(out: Path, preset: str, overrides: list[str], fresh: bool) -> 
         version = synth_cfg.version
         splits = yaml.safe_load((out / "world_splits.yaml").read_text())
         _say(f"reusing the synthetic world in {world_dir}")
-        return World(world_dir, version, splits), synth_cfg
+        return World(world_dir, version, splits)
     _say(f"generating the synthetic world ({preset} preset) in {world_dir}")
     start = time.perf_counter()
     world = generate(world_dir, synth_cfg, overwrite=True)
     (out / "world_splits.yaml").write_text(yaml.safe_dump(world.splits))
     stamp.write_text(wanted)
     _say(f"world ready in {time.perf_counter() - start:.0f} s: {sum(len(s) for s in world.splits.values())} scenes")
-    return world, synth_cfg
+    return world
 
 
 def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, world_overrides: list[str],
@@ -59,22 +58,27 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     from ego3rt.eval.pipeline import evaluate_model, headline
     from ego3rt.eval.report import format_metrics
     from ego3rt.model import build_model
+    from ego3rt.synth.config import load_synth_config
     from ego3rt.train.distributed import pick_device
     from ego3rt.train.loop import seed_everything, train
     from ego3rt.viz.report import write_report
     from ego3rt.viz.visualize import visualize_checkpoint
 
     out = Path(out)
+    synth_cfg = load_synth_config(world_preset, world_overrides)
+    data = [f"data.dataroot={out / 'world'}", f"data.version={synth_cfg.version}",
+            f"data.train_split={synth_cfg.train_split}", f"data.val_split={synth_cfg.val_split}"]
+    cfg = load_run_config(preset, data + list(overrides))  # a bad override fails before any work
     out.mkdir(parents=True, exist_ok=True)
-    world, synth_cfg = prepare_world(out, world_preset, world_overrides, fresh)
+    world = prepare_world(out, synth_cfg, world_preset, fresh)
     for split in (synth_cfg.train_split, synth_cfg.val_split):
         if not world.splits.get(split):
             raise UserError(f"--world {world_preset}: split '{split}' has no scenes (splits: {sorted(world.splits)})")
-    data = [f"data.dataroot={world.dataroot}", f"data.version={world.version}",
-            f"data.train_split={synth_cfg.train_split}", f"data.val_split={synth_cfg.val_split}"]
-    cfg = load_run_config(preset, data + list(overrides))
     train_dir = out / "train"
-    resume = train_dir.is_dir() and any(train_dir.glob("*.safetensors")) and not fresh
+    if fresh and train_dir.exists():
+        _say(f"--fresh: removing the previous training run {train_dir}")
+        shutil.rmtree(train_dir)
+    resume = (train_dir / "last").exists()  # a finished run resumes to its end at once
     _say(f"training the {preset} preset in {train_dir}" + (" (resuming)" if resume else ""))
     start = time.perf_counter()
     checkpoint = train(cfg, train_dir, resume=resume)
@@ -98,7 +102,7 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     pictures = visualize_checkpoint(checkpoint, world.dataroot, out / "pictures", split=split, eval_dir=out / "eval")
     summary = {
         "split": split,
-        "train_minutes": round(train_seconds / 60, 2),
+        "train_minutes_this_run": round(train_seconds / 60, 2),
         "device": str(device),
         "torch_threads": torch.get_num_threads(),
         **trained,

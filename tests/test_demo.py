@@ -1,0 +1,36 @@
+"""The main job end to end on the tiny world: world -> training -> official evaluation -> pictures -> report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ego3rt.cli import main
+
+FAST = ["train.max_steps=2", "train.eval_every=0", "train.workers=0", "train.progress=false",
+        "data.resize_hw=[64, 112]", "train.batch_size=1"]
+
+
+def test_demo_runs_end_to_end_and_reuses_its_work(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--world", "tiny", *sum((["--set", s] for s in FAST), [])]
+    assert main(args) == 0
+    first = capsys.readouterr().out
+    assert "generating the synthetic world" in first and "report:" in first
+    metrics = json.loads((out / "eval" / "metrics.json").read_text())
+    assert {"mAP", "NDS", "per_class"} <= set(metrics["detection"]) and "segmentation" in metrics
+    assert json.loads((out / "eval_untrained" / "metrics.json").read_text())["checkpoint"] == "untrained"
+    report = (out / "report.md").read_text()
+    assert "Detection (nuScenes DetectionEval" in report and "untrained baseline" in report
+    for picture in ("bev", "cameras", "representation", "stats", "curves"):
+        assert (out / "pictures" / f"{picture}.png").stat().st_size > 10_000
+    # A second run reuses the world and the finished training instead of redoing them.
+    assert main(args) == 0
+    second = capsys.readouterr().out
+    assert "reusing the synthetic world" in second and "(resuming)" in second
+
+
+def test_demo_rejects_a_bad_override(tmp_path: Path, capsys) -> None:
+    assert main(["demo", "--out", str(tmp_path / "d"), "--world", "tiny", "--set", "train.epocs=2"]) == 2
+    assert "did you mean 'train.epochs'" in capsys.readouterr().err
+    assert not (tmp_path / "d" / "world").exists()  # nothing generated before the config is known to be good
