@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import time
 from pathlib import Path
@@ -35,15 +36,14 @@ def prepare_world(out: Path, synth_cfg: Any, preset: str, fresh: bool) -> Any:
     wanted = yaml.safe_dump(to_dict(synth_cfg), sort_keys=True)
     stamp = out / WORLD_STAMP
     world_dir = out / "world"
-    if not fresh and stamp.is_file() and stamp.read_text() == wanted and world_dir.is_dir():
-        version = synth_cfg.version
-        splits = yaml.safe_load((out / "world_splits.yaml").read_text())
+    splits_file = world_dir / synth_cfg.version / "splits.json"
+    if not fresh and stamp.is_file() and stamp.read_text() == wanted and splits_file.is_file():
+        splits = json.loads(splits_file.read_text())
         _say(f"reusing the synthetic world in {world_dir}")
-        return World(world_dir, version, splits)
+        return World(world_dir, synth_cfg.version, splits)
     _say(f"generating the synthetic world ({preset} preset) in {world_dir}")
     start = time.perf_counter()
     world = generate(world_dir, synth_cfg, overwrite=True)
-    (out / "world_splits.yaml").write_text(yaml.safe_dump(world.splits))
     stamp.write_text(wanted)
     _say(f"world ready in {time.perf_counter() - start:.0f} s: {sum(len(s) for s in world.splits.values())} scenes")
     return world

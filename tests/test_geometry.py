@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 import torch
-from nuscenes.utils.data_classes import Box
 from nuscenes.utils.geometry_utils import view_points
 from pyquaternion import Quaternion
 

@@ -40,14 +40,13 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
         options = typing.get_args(tp)
         if value is None and type(None) in options:
             return None
-        errors = []
         for option in options:
             if option is type(None):
                 continue
             try:
                 return _convert(value, option, key)
-            except UserError as error:
-                errors.append(error)
+            except UserError:
+                pass
         raise UserError(f"config key '{key}': expected {' or '.join(_type_name(o) for o in options)}, got {value!r}")
     if origin is typing.Literal:
         if value not in typing.get_args(tp):
@@ -212,13 +211,3 @@ def load_config(cls: type[T], preset: str | Path | None = None, overrides: list[
     data = read_preset(preset, folder) if preset is not None else {}
     return from_dict(cls, apply_overrides(data, overrides))
 
-
-def replace_path(cfg: T, dotted: str, value: Any) -> T:
-    """A copy of a config with one dotted field replaced (validated like an override)."""
-    data = apply_overrides(to_dict(cfg), [])
-    path = dotted.split(".")
-    node = data
-    for part in path[:-1]:
-        node = node[part]
-    node[path[-1]] = value
-    return from_dict(type(cfg), data)

@@ -21,7 +21,6 @@ import torch
 from torch import Tensor
 
 from ego3rt.geometry.transforms import (
-    make_transform,
     matrix_from_quaternion,
     matrix_from_yaw,
     quaternion_from_matrix,
@@ -92,9 +91,3 @@ def box_corners(boxes: Tensor) -> Tensor:
     rot = matrix_from_yaw(boxes[:, YAW])  # m 3 3
     return local @ rot.transpose(-1, -2) + boxes[:, None, :3]
 
-
-def bev_from_global_pose(ego_translation: Tensor, ego_rotation: Tensor) -> Tensor:
-    """bev_from_global (4, 4) from the LIDAR_TOP key frame's ego_pose (global_from_ego)."""
-    from ego3rt.geometry.transforms import rigid_inverse
-
-    return rigid_inverse(make_transform(ego_rotation, ego_translation))
