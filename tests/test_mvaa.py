@@ -91,13 +91,14 @@ def test_sparse_equals_dense_equals_loop(adaptive: bool) -> None:
 
 def test_sparse_gradients_equal_dense() -> None:
     m, query, reference, attend, features = make_case()
-    query.requires_grad_(True)
+    inputs = [query.requires_grad_(True)] + [f.requires_grad_(True) for f in features]
     grads = []
     for dense in (False, True):
         m.zero_grad()
-        query.grad = None
+        for x in inputs:
+            x.grad = None
         m(query, reference, attend, features, dense=dense).square().sum().backward()
-        grads.append([query.grad.clone()] + [p.grad.clone() for p in m.parameters()])
+        grads.append([x.grad.clone() for x in inputs] + [p.grad.clone() for p in m.parameters()])
     for a, b in zip(*grads):
         assert torch.allclose(a, b, atol=1e-4)
 

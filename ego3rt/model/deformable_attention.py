@@ -9,7 +9,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ego3rt.model.sampling import deformable_aggregate, offset_bias_pattern
+from ego3rt.model.fused_sampling import sample_sum
+from ego3rt.model.sampling import offset_bias_pattern, wrapped_locations
 
 
 class DeformableAttention(nn.Module):
@@ -53,12 +54,11 @@ class DeformableAttention(nn.Module):
         offsets = self.sampling_offsets(query).view(b, q, h, l, k, 2)
         locations = reference[:, :, None, None, None, :] + offsets / sizes[None, None, None, :, None, :]  # b q h l k 2
         weights = self.attention_weights(query).view(b, q, h, l * k).softmax(-1).view(b, q, h, l, k)
-        heads_values = [
-            (torch.matmul(self.value_proj.weight, v.flatten(2)) + self.value_proj.bias[:, None]).view(b * h, c // h, *v.shape[-2:])
-            for v in values
-        ]  # (b h) c' h_l w_l
-        locations = locations.permute(0, 2, 1, 3, 4, 5).reshape(b * h, q, l, k, 2)
-        weights = weights.permute(0, 2, 1, 3, 4).reshape(b * h, q, l, k)
-        out = deformable_aggregate(heads_values, locations, weights, wrap_x)  # (b h) c' q
-        out = out.view(b, c, q).transpose(1, 2)
+        if wrap_x:
+            locations = torch.stack([wrapped_locations(locations[..., i, :, :], v.shape[-1]) for i, v in enumerate(values)], -3)
+        grids = (2 * locations - 1).permute(2, 0, 1, 3, 4, 5).reshape(h, b * q, l, k, 2)
+        weights = weights.permute(2, 0, 1, 3, 4).reshape(h, b * q, l, k)
+        segments = [(i * q, (i + 1) * q, i) for i in range(b)]  # each sample's queries read its own maps
+        out = sample_sum(values, grids, weights, segments, (self.value_proj.weight, self.value_proj.bias), wrap_x)  # h c' (b q)
+        out = out.reshape(c, b, q).permute(1, 2, 0)
         return self.output_proj(out)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from ego3rt.model.fused_sampling import sample_sum
 from ego3rt.model.sampling import deformable_aggregate, offset_bias_pattern
 
 
@@ -162,16 +163,13 @@ class MVAA(nn.Module):
         ref = reference[pairs[:, 0], pairs[:, 1], pairs[:, 2]]  # p 2
         locations = ref[:, None, None, None] + offsets.view(-1, h, l, k, 2) / self._sizes(features, query)[:, None]  # p h l k 2
         weights = self.sparse_weights(query, pairs, n)  # p h l k
-        # Each camera's pairs are sampled from its own maps (unbind: one gradient buffer, not one per camera).
-        values = [v.view(b * n, h, c // h, *v.shape[-2:]).unbind(0) for v in self._values(features)]  # L x (b n) x (h c' h_l w_l)
+        # Each camera's pairs read that camera's maps, projected and sampled one camera at a time.
         counts = torch.bincount(pairs[:, 1] * b + pairs[:, 0], minlength=b * n).tolist()  # groups in (n, b) order
-        per_camera = []
-        for group, (loc, w) in enumerate(zip(locations.split(counts), weights.split(counts))):
-            if loc.shape[0] == 0:
-                continue
-            camera = (group % b) * n + group // b
-            sampled = deformable_aggregate([v[camera] for v in values], loc.transpose(0, 1), w.transpose(0, 1))  # h c' p
-            per_camera.append(sampled.reshape(c, -1).T)  # p c
-        sampled = torch.cat(per_camera)  # p c
-        out = query.new_zeros(b * q, c).index_add(0, pairs[:, 0] * q + pairs[:, 2], sampled)
-        return out.view(b, q, c)
+        stops = torch.tensor(counts).cumsum(0).tolist()
+        segments = [(stop - count, stop, (group % b) * n + group // b) for group, (count, stop) in enumerate(zip(counts, stops))]
+        maps = [f.reshape(b * n, c, *f.shape[-2:]) for f in features]  # (b n) c h_l w_l
+        grids = (2 * locations - 1).transpose(0, 1).contiguous()  # h p l k 2
+        projection = (self.value_proj.weight, self.value_proj.bias)
+        sampled = sample_sum(maps, grids, weights.transpose(0, 1).contiguous(), segments, projection)  # h c' p
+        out = query.new_zeros(c, b * q).index_add(1, pairs[:, 0] * q + pairs[:, 2], sampled.reshape(c, -1))  # c (b q)
+        return out.T.view(b, q, c)

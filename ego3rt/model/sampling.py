@@ -23,16 +23,23 @@ def sample_bilinear(value: Tensor, locations: Tensor, wrap_x: bool = False) -> T
     """
     if not wrap_x:
         return F.grid_sample(value, 2 * locations - 1, mode="bilinear", padding_mode="zeros", align_corners=False)
-    w = value.shape[-1]
-    column = torch.remainder(locations[..., 0] * w - 0.5, w)  # continuous column index in [0, W)
     wrapped = torch.cat([value, value[..., :1]], dim=-1)  # m c h (w+1): column W is column 0 again
-    x = (column + 0.5) / (w + 1)
-    grid = torch.stack([x, locations[..., 1]], dim=-1)
+    grid = wrapped_locations(locations, value.shape[-1])
     return F.grid_sample(wrapped, 2 * grid - 1, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
+def wrapped_locations(locations: Tensor, width: int) -> Tensor:
+    """Unit (x, y) on a map of ``width`` periodic columns -> unit (x, y) on that map with its first
+    column repeated after its last (width + 1 columns), where plain bilinear sampling wraps."""
+    column = torch.remainder(locations[..., 0] * width - 0.5, width)  # continuous column index in [0, W)
+    return torch.stack([(column + 0.5) / (width + 1), locations[..., 1]], dim=-1)
+
+
 def deformable_aggregate(values: list[Tensor], locations: Tensor, weights: Tensor, wrap_x: bool = False) -> Tensor:
-    """Weighted sum of bilinear samples over levels and points.
+    """Weighted sum of bilinear samples over levels and points, as plain autograd operations.
+
+    The reference for :func:`ego3rt.model.fused_sampling.sample_sum` (which the model uses) and the
+    sampling of the dense MVAA reference.
 
     values: L maps (M, C, H_l, W_l); locations (M, P, L, K, 2) unit coordinates of each level;
     weights (M, P, L, K). returns (M, C, P) = sum_l sum_k weights * sample(values[l], locations).

@@ -1,0 +1,131 @@
+"""Weighted bilinear sampling fused with the value projection, with a memory-lean backward.
+
+The deformable attentions of the model (MVAA and the multi-scale deformable attention) all compute
+
+    out[m, :, p] = sum_l sum_k weights[m, p, l, k] * bilinear(value_l[group(p)][m], grids[m, p, l, k])
+    value_l[g]   = (W @ maps_l[g] + b) viewed as (M heads, C / M, H_l, W_l)
+
+Written as plain autograd ops this keeps every projected value map and every sample
+(M, C/M, P, K) alive for the backward pass. :func:`sample_sum` keeps neither: it saves only its
+inputs and, in the backward pass, recomputes one (group, level) at a time - the projection of that
+map, its samples - then forms the gradients of the weights, grids, maps and projection from them.
+The price is one more projection and one more ``grid_sample`` per (group, level) in the backward
+pass (measured in ``benchmarks/bench_mvaa.py``).
+
+``group(p)`` comes from ``segments``: consecutive ranges of P that read the same group of maps (in
+MVAA a group is one camera of one sample and a segment its visible (eye, camera) pairs).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+BILINEAR, ZEROS = 0, 0  # grid_sampler_2d's codes for mode="bilinear", padding_mode="zeros"
+
+
+def sample_sum(maps: list[Tensor], grids: Tensor, weights: Tensor, segments: list[tuple[int, int, int]],
+               projection: tuple[Tensor, Tensor] | None = None, wrap_x: bool = False) -> Tensor:
+    """Weighted sum of bilinear samples over levels and points, per head.
+
+    maps: L tensors (G, C, H_l, W_l); grids (M, P, L, K, 2) in ``grid_sample`` coordinates of each
+    level ([-1, 1], align_corners=False; with ``wrap_x`` of the map with its first column repeated
+    after its last); weights (M, P, L, K); segments: (start, stop, group) ranges of P, in order,
+    covering P; projection: (weight (C, C), bias (C)) applied to every pixel of the maps, or None.
+    returns (M, C / M, P).
+    """
+    m, p, levels, k, _ = grids.shape
+    if len(maps) != levels or weights.shape != (m, p, levels, k):
+        raise ValueError(f"maps/weights: expected {levels} maps and weights ({m}, {p}, {levels}, {k}), "
+                         f"got {len(maps)} maps and {tuple(weights.shape)}")
+    if any(f.shape[1] % m for f in maps):
+        raise ValueError(f"maps: expected channels divisible by {m} heads, got {[f.shape[1] for f in maps]}")
+    stops = [stop for _, stop, _ in segments]
+    if [start for start, _, _ in segments] != [0] + stops[:-1] or (stops and stops[-1] != p):
+        raise ValueError(f"segments: expected consecutive (start, stop, group) ranges covering 0..{p}, got {segments}")
+    weight, bias = projection if projection is not None else (None, None)
+    return _SampleSum.apply(grids, weights, tuple(segments), wrap_x, weight, bias, *maps)
+
+
+def _values(feature: Tensor, heads: int, weight: Tensor | None, bias: Tensor | None, wrap_x: bool) -> Tensor:
+    """One group's map (C, H, W) -> projected values (heads, C / heads, H, W [+ 1 wrapped column])."""
+    c, h, w = feature.shape
+    if weight is not None:
+        feature = torch.addmm(bias[:, None], weight, feature.reshape(c, h * w)).view(c, h, w)
+    value = feature.reshape(heads, c // heads, h, w)
+    return torch.cat([value, value[..., :1]], dim=-1) if wrap_x else value
+
+
+class _SampleSum(torch.autograd.Function):
+    @staticmethod
+    @torch.amp.custom_fwd(device_type="cuda", cast_inputs=torch.float32)
+    def forward(ctx, grids, weights, segments, wrap_x, weight, bias, *maps):
+        m = grids.shape[0]
+        out = grids.new_zeros(m, maps[0].shape[1] // m, grids.shape[1])
+        for start, stop, group in segments:
+            if stop == start:
+                continue
+            for level, feature in enumerate(maps):
+                value = _values(feature[group], m, weight, bias, wrap_x)  # m c' h w
+                grid = grids[:, start:stop, level].transpose(1, 2)  # m k n 2
+                w = weights[:, start:stop, level].transpose(1, 2)  # m k n
+                samples = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # m c' k n
+                seg = out[:, :, start:stop]
+                for point in range(samples.shape[2]):
+                    seg.addcmul_(samples[:, :, point], w[:, None, point])
+        ctx.segments, ctx.wrap_x = segments, wrap_x
+        ctx.save_for_backward(grids, weights, weight, bias, *maps)
+        return out
+
+    @staticmethod
+    @torch.amp.custom_bwd(device_type="cuda")
+    def backward(ctx, grad_out):
+        grids, weights, weight, bias, *maps = ctx.saved_tensors
+        need_grids, need_weights, _, _, need_w, need_b, *need_maps = ctx.needs_input_grad
+        m = grids.shape[0]
+        grad_out = grad_out.contiguous()
+        grad_grids = torch.zeros_like(grids) if need_grids else None
+        grad_weights = torch.zeros_like(weights) if need_weights else None
+        grad_maps = [torch.zeros_like(f) if need else None for f, need in zip(maps, need_maps)]
+        grad_w = torch.zeros_like(weight) if need_w else None
+        grad_b = torch.zeros_like(bias) if need_b else None
+        for start, stop, group in ctx.segments:
+            if stop == start:
+                continue
+            go = grad_out[:, :, start:stop]  # m c' n
+            for level, feature in enumerate(maps):
+                need_values = need_maps[level] or (weight is not None and (need_w or need_b))
+                value = _values(feature[group], m, weight, bias, ctx.wrap_x)  # m c' h w'
+                grid = grids[:, start:stop, level].transpose(1, 2).contiguous()  # m k n 2
+                w = weights[:, start:stop, level].transpose(1, 2)  # m k n
+                if need_weights:
+                    samples = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+                    for point in range(samples.shape[2]):
+                        grad_weights[:, start:stop, level, point] = (samples[:, :, point] * go).sum(1)
+                    del samples
+                if not (need_grids or need_values):
+                    continue
+                grad_samples = go[:, :, None] * w[:, None]  # m c' k n
+                grad_value, grad_grid = torch.ops.aten.grid_sampler_2d_backward(
+                    grad_samples, value, grid, BILINEAR, ZEROS, False, [need_values, need_grids])
+                del grad_samples
+                if need_grids:
+                    grad_grids[:, start:stop, level] = grad_grid.transpose(1, 2)
+                if need_values:
+                    if ctx.wrap_x:  # the repeated last column is column 0
+                        folded = grad_value[..., :-1].clone()
+                        folded[..., 0] += grad_value[..., -1]
+                        grad_value = folded
+                    grad_value = grad_value.reshape(feature.shape[1], -1)  # c (h w)
+                    if weight is None:  # then need_maps[level]
+                        grad_maps[level][group] += grad_value.view(feature.shape[1:])
+                        continue
+                    pixels = feature[group].reshape(feature.shape[1], -1)  # c (h w)
+                    if grad_maps[level] is not None:
+                        grad_maps[level][group] += (weight.T @ grad_value).view(feature.shape[1:])
+                    if need_w:
+                        grad_w.addmm_(grad_value, pixels.T)
+                    if need_b:
+                        grad_b += grad_value.sum(1)
+        return grad_grids, grad_weights, None, None, grad_w, grad_b, *grad_maps
