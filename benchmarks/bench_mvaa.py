@@ -3,9 +3,14 @@
 20,480 eyes (80 x 256 polar grid at 0.8 m) traced into the real nuScenes n008 rig at 1500x900
 padded to 1504x928; 3 scales at strides 8/16/32; 8 heads, 3 points, 256 channels. Forward and
 forward+backward: median wall time and peak extra resident memory (each measurement in its own
-process, so the peak belongs to that run alone). The "shared" row is the value projection of every
-pixel, which both implementations need; ratios without it are printed too. ``--fraction`` keeps only the first rings' share
-of the eyes for machines too small for the full shapes.
+process, so the peak belongs to that run alone). Three implementations:
+
+* dense: the reference (every eye in every view, masked softmax, plain autograd sampling);
+* dense-fused: the same dense formulation through the fused projection + sampling of
+  :func:`ego3rt.model.fused_sampling.sample_sum`, to show what the sparsity alone buys;
+* sparse: what the model runs (visible pairs only, fused sampling).
+
+``--fraction`` keeps only the first rings' share of the eyes for machines too small for the full shapes.
 
     python benchmarks/bench_mvaa.py [--fraction 1.0] [--repeats 3] [--out runs/bench/bench_mvaa.json]
 """
@@ -57,30 +62,43 @@ def build_case(fraction: float, seed: int = 0):
     return mvaa, query, reference, attend, features, stats
 
 
+def dense_fused(mvaa, query, reference, attend, features):
+    """The dense formulation (all eyes in all views, masked softmax) through sample_sum, one segment per camera."""
+    from ego3rt.model.fused_sampling import sample_sum
+
+    b, q, c = query.shape
+    n = attend.shape[1]
+    h, l, k = mvaa.heads, mvaa.scales, mvaa.points
+    offsets = mvaa._offsets(query)[:, :, :n].reshape(b, q, n, h, l, k, 2)
+    ref = reference.permute(0, 2, 1, 3)[:, :, :, None, None, None, :]  # b q n 1 1 1 2
+    locations = ref + offsets / mvaa._sizes(features, query)[:, None, :]  # b q n h l k 2
+    weights = mvaa.dense_weights(query, attend)  # b q n h l k
+    grids = (2 * locations - 1).permute(3, 0, 2, 1, 4, 5, 6).reshape(h, b * n * q, l, k, 2)
+    weights = weights.permute(3, 0, 2, 1, 4, 5).reshape(h, b * n * q, l, k)
+    segments = [(i * q, (i + 1) * q, i) for i in range(b * n)]  # camera i of the (b n) maps
+    maps = [f.reshape(b * n, c, *f.shape[-2:]) for f in features]
+    out = sample_sum(maps, grids, weights, segments, (mvaa.value_proj.weight, mvaa.value_proj.bias))  # h c' (b n q)
+    return mvaa.output_proj(out.reshape(c, b, n, q).sum(2).permute(1, 2, 0))
+
+
 def measure_one(impl: str, mode: str, fraction: float, repeats: int, threads: int) -> dict:
     torch.set_num_threads(threads)
     mvaa, query, reference, attend, features, stats = build_case(fraction)
-    dense = impl == "dense"
     if mode == "forward+backward":
         query.requires_grad_(True)
         for f in features:
             f.requires_grad_(True)
-    value_grads = [torch.ones(1, 6 * 256 * (928 // st) * (1504 // st)).view(6 * 8, 32, 928 // st, 1504 // st) for st in (8, 16, 32)]
     base = rss_kb()
     times = []
     for _ in range(repeats + 1):  # the first run warms the allocator up and is not timed
         start = time.perf_counter()
         with torch.set_grad_enabled(mode != "forward"):
-            if impl == "shared":  # the value projection of every pixel, which both implementations need
-                values = mvaa._values(features)
-                out = torch.stack([v.mean() for v in values])
-                if mode != "forward":
-                    torch.autograd.backward(values, value_grads)
-                del values
+            if impl == "dense-fused":
+                out = dense_fused(mvaa, query, reference, attend, features)
             else:
-                out = mvaa(query, reference, attend, features, dense=dense)
-                if mode != "forward":
-                    out.square().mean().backward()
+                out = mvaa(query, reference, attend, features, dense=impl == "dense")
+            if mode != "forward":
+                out.square().mean().backward()
         times.append(time.perf_counter() - start)
         checksum = float(out.detach().double().abs().sum())
         del out
@@ -104,9 +122,10 @@ def main() -> int:
     if args.one:
         print(json.dumps(measure_one(*args.one, args.fraction, args.repeats, args.threads)))
         return 0
+    impls = ("dense", "dense-fused", "sparse")
     rows = []
     for mode in ("forward", "forward+backward"):
-        for impl in ("dense", "sparse", "shared"):
+        for impl in impls:
             cmd = [sys.executable, __file__, "--one", impl, mode, "--fraction", str(args.fraction),
                    "--repeats", str(args.repeats), "--threads", str(args.threads)]
             done = subprocess.run(cmd, check=True, capture_output=True, text=True)
@@ -115,24 +134,24 @@ def main() -> int:
     print(f"MVAA, {first['eyes']} eyes x 6 cameras x 3 scales (1504x928, strides 8/16/32), 8 heads, 3 points, 256 ch; "
           f"{first['attended_pairs']} attended pairs of {first['dense_pairs']} ({first['seen_nowhere']} eyes seen nowhere); "
           f"{args.threads} threads, median of {args.repeats} after one warm-up run")
-    print(f"{'mode':<18} {'impl':<7} {'time s':>8} {'peak MB':>9} {'speed-up':>9} {'memory':>8}  same output")
+    print(f"{'mode':<18} {'impl':<12} {'time s':>8} {'peak MB':>9} {'speed-up':>9} {'memory':>8}  same output as dense")
     result = {"fraction": args.fraction, "threads": args.threads, "rows": rows, "ratios": {}}
     for mode in ("forward", "forward+backward"):
-        dense, sparse, shared = [r for r in rows if r["mode"] == mode]
-        speedup = dense["seconds"] / sparse["seconds"]
-        memory = sparse["peak_extra_mb"] / max(dense["peak_extra_mb"], 1e-9)
-        # The same ratios without the value projection both pay (time and memory of that part alone).
-        rest = sparse["seconds"] - shared["seconds"], dense["peak_extra_mb"] - shared["peak_extra_mb"]
-        speedup_rest = (dense["seconds"] - shared["seconds"]) / rest[0] if rest[0] > 0 else float("nan")
-        memory_rest = (sparse["peak_extra_mb"] - shared["peak_extra_mb"]) / rest[1] if rest[1] > 0 else float("nan")
-        same = abs(dense["checksum"] - sparse["checksum"]) <= 1e-4 * abs(dense["checksum"])
-        result["ratios"][mode] = {"dense_over_sparse_time": speedup, "sparse_over_dense_memory": memory, "same_output": same,
-                                  "dense_over_sparse_time_without_shared": speedup_rest,
-                                  "sparse_over_dense_memory_without_shared": memory_rest}
-        for r in (dense, sparse, shared):
-            ratio = {"dense": f"{'1.00x':>9} {'1.00x':>8}", "sparse": f"{speedup:8.2f}x {memory:7.2f}x  {same}",
-                     "shared": f"{speedup_rest:8.2f}x {memory_rest:7.2f}x  (sparse vs dense without the shared part)"}[r["impl"]]
-            print(f"{mode:<18} {r['impl']:<7} {r['seconds']:8.3f} {r['peak_extra_mb']:9.1f} {ratio}")
+        by_impl = {r["impl"]: r for r in rows if r["mode"] == mode}
+        dense = by_impl["dense"]
+        ratios = {}
+        for r in by_impl.values():
+            speedup = dense["seconds"] / r["seconds"]
+            memory = r["peak_extra_mb"] / max(dense["peak_extra_mb"], 1e-9)
+            same = abs(dense["checksum"] - r["checksum"]) <= 1e-4 * abs(dense["checksum"])
+            ratios[r["impl"]] = {"dense_over_time": speedup, "over_dense_memory": memory, "same_output": same}
+            print(f"{mode:<18} {r['impl']:<12} {r['seconds']:8.3f} {r['peak_extra_mb']:9.1f} {speedup:8.2f}x {memory:7.2f}x  {same}")
+        fused = by_impl["dense-fused"]
+        ratios["sparse_vs_dense_fused"] = {"time": fused["seconds"] / by_impl["sparse"]["seconds"],
+                                           "memory": by_impl["sparse"]["peak_extra_mb"] / max(fused["peak_extra_mb"], 1e-9)}
+        print(f"{'':<18} sparse vs dense-fused (the sparsity alone): {ratios['sparse_vs_dense_fused']['time']:.2f}x faster, "
+              f"{ratios['sparse_vs_dense_fused']['memory']:.2f}x the memory")
+        result["ratios"][mode] = ratios
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

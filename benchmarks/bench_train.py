@@ -72,12 +72,29 @@ def _loop(cfg, run_dir: str, skip: int) -> dict[str, float]:
     return {"samples_per_s": statistics.median(rates), "peak_mib": _peak_mib(pick_device(cfg.train.device)), "wall_s": wall}
 
 
+def _child(connection, function, args) -> None:
+    try:
+        connection.send((True, function(*args)))
+    except BaseException as error:  # report it to the parent, which raises it
+        import traceback
+
+        connection.send((False, f"{error!r}\n{traceback.format_exc()}"))
+
+
 def _in_child(function, *args) -> dict[str, float]:
-    """Run ``function(*args)`` in a fresh process, so that its peak memory is its own."""
+    """Run ``function(*args)`` in a fresh process, so that its peak memory is its own. Not a pool's
+    daemonic worker: the training loop starts its own data-loading workers."""
     import multiprocessing
 
-    with multiprocessing.get_context("spawn").Pool(1) as pool:
-        return pool.apply(function, args)
+    context = multiprocessing.get_context("spawn")
+    receive, send = context.Pipe(duplex=False)
+    process = context.Process(target=_child, args=(send, function, args))
+    process.start()
+    ok, result = receive.recv()
+    process.join()
+    if not ok:
+        raise RuntimeError(f"{function.__name__} failed in its process: {result}")
+    return result
 
 
 def main() -> int:
