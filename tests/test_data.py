@@ -280,7 +280,7 @@ def test_loader_batches_every_sample_once_with_workers(world: Path) -> None:
     train = build_loader(cfg, "hm_train", train=True, batch_size=1, workers=0, seed=3)
     again = build_loader(cfg, "hm_train", train=True, batch_size=1, workers=0, seed=3)
     assert [b.sample_tokens for b in train] == [b.sample_tokens for b in again]
-    assert not hasattr(train.sampler, "set_epoch")  # no distributed group here
+    assert not hasattr(train.sampler.sampler, "set_epoch")  # no distributed group here: a RandomSampler
 
 
 def test_root_without_maps_gives_no_map_targets(tmp_path: Path) -> None:
@@ -353,6 +353,24 @@ def test_workers_are_seeded_so_training_batches_repeat(world: Path) -> None:
     assert not all(torch.equal(a, b) for a, b in zip(first, other))
 
 
+def test_augmentation_does_not_depend_on_the_workers(world: Path) -> None:
+    """0 workers, or 2 persistent ones: the same crops and photometric draws per epoch; a new epoch draws anew."""
+    cfg = handmade_config(world, "data.crop_hw=[80, 144]", "data.random_crop=true", "data.photometric=true")
+
+    def epochs(workers: int) -> list[list[torch.Tensor]]:
+        loader = build_loader(cfg, "hm_train", train=True, batch_size=1, workers=workers, seed=5)
+        out = []
+        for epoch in range(2):
+            loader.sampler.set_epoch(epoch)
+            out.append([torch.cat([b.images.flatten(), b.cameras.intrinsics.flatten()]) for b in loader])
+        return out
+
+    serial, parallel = epochs(0), epochs(2)
+    for a, b in zip(serial, parallel):
+        assert all(torch.equal(x, y) for x, y in zip(a, b))
+    assert not all(torch.equal(x, y) for x, y in zip(*serial))
+
+
 def test_distributed_sampler_under_an_initialised_group(world: Path) -> None:
     import socket
 
@@ -365,7 +383,7 @@ def test_distributed_sampler_under_an_initialised_group(world: Path) -> None:
     dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=0, world_size=1)
     try:
         loader = build_loader(handmade_config(world), "hm_train", train=True, batch_size=1, workers=0, distributed=True)
-        assert isinstance(loader.sampler, DistributedSampler)
+        assert isinstance(loader.sampler.sampler, DistributedSampler)  # inside AugmentationSeeds
         loader.sampler.set_epoch(1)
         assert sorted(t for b in loader for t in b.sample_tokens) == ["s00", "s01"]
     finally:

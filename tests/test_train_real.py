@@ -140,27 +140,30 @@ def test_torchrun_module_two_gloo_processes_match_one(world: Path, tmp_path: Pat
     assert len(logs[0]) == 6 and logs[0] == pytest.approx(logs[1], rel=1e-5)  # rank-averaged losses
 
 
-def test_resume_is_exact_with_augmentation_and_photometric_distortion(world: Path, tmp_path: Path) -> None:
-    """Real data pipeline and BEV augmentation (random, main process): 3 steps straight == 1, crash, resume."""
+@pytest.mark.parametrize("workers", [0, 1])
+def test_resume_is_exact_with_augmentation_and_photometric_distortion(world: Path, tmp_path: Path, workers: int) -> None:
+    """Real data pipeline, photometric distortion and BEV augmentation: 3 steps straight == 2, crash in the
+    second epoch, resume; also with a (persistent) loader worker, whose draws must not carry over epochs."""
     from dataclasses import replace
 
     from ego3rt.train.parts import ego3rt_parts
 
     cfg = load_run_config("tiny", [*SMALL, f"data.dataroot={world}", "data.photometric=true", "train.augment.enabled=true",
-                                   "train.max_steps=3", "train.checkpoint_every=1", "train.eval_every=0"])
+                                   f"train.workers={workers}", "train.max_steps=3", "train.checkpoint_every=1",
+                                   "train.eval_every=0"])
     parts = ego3rt_parts()
     train(cfg, tmp_path / "straight", parts=parts)
     calls = {"n": 0}
 
-    def crash_in_step_2(model, batch, device, cfg):
+    def crash_in_step_3(model, batch, device, cfg):
         calls["n"] += 1
-        if calls["n"] == 2:
+        if calls["n"] == 3:
             raise RuntimeError("killed")
         return parts.losses(model, batch, device, cfg)
 
     with pytest.raises(RuntimeError, match="killed"):
-        train(cfg, tmp_path / "resumed", parts=replace(parts, losses=crash_in_step_2))
-    assert load_checkpoint(tmp_path / "resumed" / "last")[1]["step"] == 1  # mid epoch 0 (2 samples, batch 1)
+        train(cfg, tmp_path / "resumed", parts=replace(parts, losses=crash_in_step_3))
+    assert load_checkpoint(tmp_path / "resumed" / "last")[1]["step"] == 2  # the start of epoch 1 (2 samples, batch 1)
     train(cfg, tmp_path / "resumed", resume=True, parts=parts)
     a = load_checkpoint(tmp_path / "straight" / "last")[1]["model"]
     b = load_checkpoint(tmp_path / "resumed" / "last")[1]["model"]

@@ -6,6 +6,7 @@ the images and the cached records, so training never queries the devkit per step
 
 from __future__ import annotations
 
+import random
 import warnings
 from pathlib import Path
 
@@ -49,30 +50,33 @@ class NuScenesDataset(Dataset):
     def __len__(self) -> int:
         return len(self.index.records)
 
-    def __getitem__(self, i: int) -> Sample:
+    def __getitem__(self, key: int | tuple[int, int]) -> Sample:
+        """Sample ``key``, or ``(index, seed)``: then its augmentation draws from ``random.Random(seed)``
+        (see :class:`ego3rt.data.loader.AugmentationSeeds`), else from the process's ``random``."""
+        i, rng = (key[0], random.Random(key[1])) if isinstance(key, tuple) else (key, None)
         if not self.skip_bad:
-            return self.load(i)
+            return self.load(i, rng)
         for step in range(len(self)):
             j = (i + step) % len(self)
             try:
-                return self.load(j)
+                return self.load(j, rng)
             except UserError as error:
                 self.bad_loads += 1
                 warnings.warn(f"skip_bad: {error} (sample {j} skipped; {self.bad_loads} bad loads so far in this process)", stacklevel=2)
         raise UserError(f"split '{self.split}': no sample could be loaded")
 
-    def load(self, i: int) -> Sample:
-        """Sample i, raising UserError on bad input."""
+    def load(self, i: int, rng: random.Random | None = None) -> Sample:
+        """Sample i, raising UserError on bad input; training augmentation draws from rng (default: ``random``)."""
         record = self.index.records[i]
         data = self.cfg.data
-        geometries = [plan_geometry(cam["hw"], data, self.train) for cam in record["images"]]
+        geometries = [plan_geometry(cam["hw"], data, self.train, rng) for cam in record["images"]]
         # cameras of other source sizes: pad all to the largest (right / bottom, intrinsics unchanged)
         size = (max(g.padded_hw[0] for g in geometries), max(g.padded_hw[1] for g in geometries))
         images = torch.zeros(len(geometries), 3, *size)  # n 3 h w, zero padding on the right and bottom
         for n, (cam, geometry) in enumerate(zip(record["images"], geometries)):
             image = geometry.apply(read_image(self.root / cam["filename"], cam["hw"]))  # hc wc 3
             if self.train and data.photometric:
-                image = photometric(image, data)
+                image = photometric(image, data, rng)
             normalize_into(images[n], image, data.normalization)
         intrinsics = [g.intrinsics(cam["intrinsic"]) for cam, g in zip(record["images"], geometries)]
         poses = [cam["bev_from_cam"] for cam in record["images"]]

@@ -1,4 +1,4 @@
-"""``build_loader``: a DataLoader over NuScenesDataset with workers, pinned memory, seeded workers, DDP."""
+"""``build_loader``: a DataLoader over NuScenesDataset with workers, pinned memory, seeded augmentation, DDP."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import random
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, SequentialSampler
+from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Sampler, SequentialSampler
 
 from ego3rt.data.batch import collate
 from ego3rt.data.dataset import NuScenesDataset
@@ -21,6 +21,31 @@ def seed_worker(worker_id: int) -> None:
     np.random.seed(seed)
 
 
+class AugmentationSeeds(Sampler):
+    """The wrapped sampler's indices, each paired with a seed for that draw's augmentation: (index, seed).
+
+    The seeds are drawn here, in the main process, from (seed, rank, epoch) and the draw's position,
+    so a sample's random crop and photometric distortion depend neither on the number of workers
+    nor on which worker loads it, and a resumed run replays them exactly. Call ``set_epoch`` every
+    epoch (forwarded to a DistributedSampler).
+    """
+
+    def __init__(self, sampler: Sampler, seed: int, rank: int = 0) -> None:
+        self.sampler, self.seed, self.rank, self.epoch = sampler, seed, rank, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+        if hasattr(self.sampler, "set_epoch"):
+            self.sampler.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        return len(self.sampler)
+
+    def __iter__(self):
+        seeds = np.random.SeedSequence([self.seed, self.rank, self.epoch]).generate_state(len(self.sampler), np.uint64)
+        return ((index, int(seed)) for index, seed in zip(self.sampler, seeds))
+
+
 def build_loader(cfg, split: str, train: bool, batch_size: int, workers: int = 0, distributed: bool = False,
                  seed: int = 0, dataset: NuScenesDataset | None = None) -> DataLoader:
     """DataLoader of :class:`~ego3rt.data.batch.Batch` for ``split``.
@@ -28,8 +53,10 @@ def build_loader(cfg, split: str, train: bool, batch_size: int, workers: int = 0
     Shuffled (and last partial batch dropped) when ``train``. Under an initialised
     torch.distributed group (or ``distributed=True``, which requires one) a DistributedSampler
     splits the data over ranks; call ``loader.sampler.set_epoch(epoch)`` every epoch (a no-op
-    helper ``set_epoch`` is not needed for the other samplers: check ``hasattr``). Workers are
-    seeded from ``seed`` (and the rank), so a run is reproducible.
+    helper ``set_epoch`` is not needed for the other samplers: check ``hasattr``). Training
+    loaders draw every sample's augmentation seed in the main process (:class:`AugmentationSeeds`,
+    which also has ``set_epoch``); workers are seeded from ``seed`` (and the rank). So a run is
+    reproducible, whatever the number of workers.
     """
     if batch_size <= 0:
         raise UserError(f"batch_size: expected a positive integer, got {batch_size}")
@@ -47,6 +74,8 @@ def build_loader(cfg, split: str, train: bool, batch_size: int, workers: int = 0
         sampler = RandomSampler(dataset, generator=generator)
     else:
         sampler = SequentialSampler(dataset)
+    if train:
+        sampler = AugmentationSeeds(sampler, seed, rank)
     return DataLoader(
         dataset,
         batch_size=batch_size,

@@ -9,8 +9,9 @@ evaluation whose best result is kept as ``RUN/best``.
 
 Resuming is exact on the CPU: the model, optimiser, schedule, sampler position and every
 rank's RNG state come back, and the random state is reseeded at each epoch start, so
-"2k steps" and "k steps, crash, resume, k steps" give identical weights. Data-side
-randomness must come from the sampler or from the RNG of the process that draws it.
+"2k steps" and "k steps, crash, resume, k steps" give identical weights, with any number of
+loader workers: the data side draws its randomness from the seeds the training loader's
+sampler hands out (:class:`ego3rt.data.loader.AugmentationSeeds`), never from a worker's RNG.
 """
 
 from __future__ import annotations
