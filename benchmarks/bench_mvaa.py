@@ -69,9 +69,7 @@ def dense_fused(mvaa, query, reference, attend, features):
     b, q, c = query.shape
     n = attend.shape[1]
     h, l, k = mvaa.heads, mvaa.scales, mvaa.points
-    offsets = mvaa._offsets(query)[:, :, :n].reshape(b, q, n, h, l, k, 2)
-    ref = reference.permute(0, 2, 1, 3)[:, :, :, None, None, None, :]  # b q n 1 1 1 2
-    locations = ref + offsets / mvaa._sizes(features, query)[:, None, :]  # b q n h l k 2
+    locations = mvaa.dense_locations(query, reference, attend, features)  # b q n h l k 2
     weights = mvaa.dense_weights(query, attend)  # b q n h l k
     grids = (2 * locations - 1).permute(3, 0, 2, 1, 4, 5, 6).reshape(h, b * n * q, l, k, 2)
     weights = weights.permute(3, 0, 2, 1, 4, 5).reshape(h, b * n * q, l, k)

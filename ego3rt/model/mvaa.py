@@ -118,13 +118,19 @@ class MVAA(nn.Module):
         weights = logits.permute(0, 1, 3, 2, 4).reshape(b, q, h, n * l * k).softmax(-1)
         return weights.view(b, q, h, n, l, k).permute(0, 1, 3, 2, 4, 5)
 
+    def dense_locations(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
+        """(B, Q, N, heads, L, K, 2) unit sampling locations of every eye in every view."""
+        b, q, _ = query.shape
+        n = attend.shape[1]
+        offsets = self._offsets(query)[:, :, :n].reshape(b, q, n, self.heads, self.scales, self.points, 2)
+        ref = reference.permute(0, 2, 1, 3)[:, :, :, None, None, None, :]  # b q n 1 1 1 2
+        return ref + offsets / self._sizes(features, query)[:, None, :]
+
     def _dense(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
         b, q, c = query.shape
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points
-        offsets = self._offsets(query)[:, :, :n].reshape(b, q, n, h, l, k, 2)
-        ref = reference.permute(0, 2, 1, 3)[:, :, :, None, None, None, :]  # b q n 1 1 1 2
-        locations = ref + offsets / self._sizes(features, query)[:, None, :]  # b q n h l k 2
+        locations = self.dense_locations(query, reference, attend, features)  # b q n h l k 2
         weights = self.dense_weights(query, attend)  # b q n h l k
         locations = locations.permute(0, 2, 3, 1, 4, 5, 6).reshape(b * n * h, q, l, k, 2)
         weights = weights.permute(0, 2, 3, 1, 4, 5).reshape(b * n * h, q, l, k)
