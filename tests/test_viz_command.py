@@ -128,3 +128,14 @@ def test_readme_figures_writes_the_five_pictures(tiny_world, checkpoint, tmp_pat
     assert readme_main(["--checkpoint", str(checkpoint), "--data", str(tiny_world.dataroot), "--split",
                         val_split(tiny_world), "--device", "cpu", "--out", str(tmp_path / "docs")]) == 0
     assert sorted(p.name for p in (tmp_path / "docs").iterdir()) == sorted(f"{n}.png" for n in README_PICTURES)
+
+
+def test_readme_figures_refuses_an_eval_folder_without_the_devkit_files(tmp_path, capsys) -> None:
+    from ego3rt.viz.readme_figures import main as readme_main
+
+    (tmp_path / "eval").mkdir()
+    (tmp_path / "eval" / "metrics_summary.json").write_text("{}")
+    code = readme_main(["--checkpoint", str(tmp_path / "run"), "--data", str(tmp_path), "--eval", str(tmp_path / "eval"),
+                        "--out", str(tmp_path / "docs")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "metrics_details.json" in err[0] and not (tmp_path / "docs").exists()
