@@ -11,10 +11,12 @@ Every (camera slot t, scale l) pair has its own offsets and weights, as in the o
 Two implementations with identical results:
 
 * :meth:`MVAA.forward` with ``dense=False`` (the default): offsets, weights and samples only for the
-  visible (eye, view) pairs. Pairs are grouped per (sample, camera), zero-padded to the longest
-  group and sampled with one ``grid_sample`` per scale; the softmax runs over each eye's pairs by
-  scatter; results are added back to their eyes.
-* ``dense=True``: the reference, every eye in every view with a masked softmax.
+  visible (eye, view) pairs. Pairs are grouped per (sample, camera); each group reads its camera's
+  maps through :func:`ego3rt.model.fused_sampling.sample_sum` (value projection and sampling one
+  camera at a time, recomputed in the backward pass instead of stored); the softmax runs over each
+  eye's pairs by scatter; results are added back to their eyes.
+* ``dense=True``: the reference, every eye in every view with a masked softmax, sampled with plain
+  autograd ``grid_sample`` (:func:`ego3rt.model.sampling.deformable_aggregate`).
 """
 
 from __future__ import annotations
