@@ -112,6 +112,25 @@ def test_sparse_and_dense_models_agree() -> None:
     assert torch.allclose(a.polar, b.polar, atol=1e-4)
 
 
+def test_checkpointed_layers_give_the_same_outputs_and_gradients() -> None:
+    """Encoder (with dropout, whose mask the recomputation must draw again) and decoder checkpointed == not."""
+    images, cameras = two_samples()
+    results = []
+    for checkpoint in ("false", "true"):
+        model = tiny("model.image_encoder.dropout=0.1", f"model.image_encoder.checkpoint={checkpoint}",
+                     f"model.decoder.checkpoint={checkpoint}").train()
+        with torch.no_grad():
+            for layer in model.decoder.layers:
+                layer.mvaa.attention_weights.weight.normal_(0, 0.5)
+        torch.manual_seed(1)
+        out = model(images, cameras)
+        total_loss(out).backward()
+        results.append([out.polar.detach()] + [p.grad.clone() for p in model.parameters() if p.grad is not None])
+    assert len(results[0]) == len(results[1])
+    for a, b in zip(*results):
+        assert torch.allclose(a, b, atol=1e-5), (a - b).abs().max()
+
+
 def test_masked_camera_is_ignored() -> None:
     images, cameras = two_samples()
     model = tiny().eval()

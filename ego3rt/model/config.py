@@ -39,6 +39,7 @@ class ImageEncoderConfig:
     points: int = 3
     ffn_dim: int = 1024
     dropout: float = 0.1
+    checkpoint: bool = False  # recompute each layer in the backward pass instead of keeping its activations
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ class DecoderConfig:
     dropout: float = 0.0  # ours: the official decoder uses 0.1 in attention; 0 keeps forward deterministic
     max_views: int = 6  # offsets and weights are per camera slot, as in the official code (6 x 3 = 18 levels)
     sparse: bool = True  # MVAA computed for visible (eye, view) pairs only; False = the dense reference
+    checkpoint: bool = False  # recompute each layer in the backward pass instead of keeping its activations
 
 
 @dataclass(frozen=True)

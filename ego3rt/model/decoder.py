@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ego3rt.model.checkpointing import run_layer
 from ego3rt.model.config import DecoderConfig
 from ego3rt.model.deformable_attention import DeformableAttention
 from ego3rt.model.mvaa import MVAA
@@ -77,6 +78,7 @@ class BackTracingDecoder(nn.Module):
     def __init__(self, dim: int, grid_shape: tuple[int, int], wrap: bool, scales: int, cfg: DecoderConfig) -> None:
         super().__init__()
         self.layers = nn.ModuleList(DecoderLayer(dim, grid_shape, wrap, scales, cfg) for _ in range(cfg.num_layers))
+        self.checkpoint = cfg.checkpoint
         self.norm = nn.LayerNorm(dim)
         r, s = grid_shape
         rings = (torch.arange(r, dtype=torch.float32) + 0.5) / r
@@ -91,5 +93,5 @@ class BackTracingDecoder(nn.Module):
         grid_reference = self.grid_reference[None].expand(b, -1, -1).to(x.dtype)
         reference = reference.to(x.dtype)
         for layer in self.layers:
-            x = layer(x, pos, grid_reference, reference, attend, features)
+            x = run_layer(layer, self.checkpoint, x, pos, grid_reference, reference, attend, features)
         return self.norm(x)

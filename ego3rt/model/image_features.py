@@ -11,6 +11,7 @@ import torch
 from torch import Tensor, nn
 
 from ego3rt.model.backbone import Backbone
+from ego3rt.model.checkpointing import run_layer
 from ego3rt.model.config import BackboneConfig, ImageEncoderConfig
 from ego3rt.model.deformable_attention import DeformableAttention
 
@@ -62,7 +63,7 @@ class ImageFeatures(nn.Module):
         )
         self.level_embedding = nn.Parameter(torch.empty(levels, dim).normal_())
         self.layers = nn.ModuleList(EncoderLayer(dim, levels, encoder) for _ in range(encoder.num_layers))
-        self.dim = dim
+        self.dim, self.checkpoint = dim, encoder.checkpoint
 
     def forward(self, images: Tensor, valid: Tensor) -> list[Tensor]:
         b, n = valid.shape
@@ -76,7 +77,7 @@ class ImageFeatures(nn.Module):
         ])[None]  # 1 t c
         reference = torch.cat([self._centres(h, w, tokens) for h, w in shapes])[None].expand(tokens.shape[0], -1, -1)
         for layer in self.layers:
-            tokens = layer(tokens, pos, reference, shapes)
+            tokens = run_layer(layer, self.checkpoint, tokens, pos, reference, shapes)
         out = []
         for t, (h, w) in zip(tokens.split([h * w for h, w in shapes], 1), shapes):
             full = t.new_zeros(b, n, self.dim, h, w)

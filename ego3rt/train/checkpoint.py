@@ -36,7 +36,8 @@ VERSION = 1
 MARKER, WEIGHTS, STATE, CONFIG = "ego3rt.json", "model.safetensors", "state.pt", "config.yaml"
 # Keys that may change between a run and its resumption without changing what is learned.
 RESUME_MAY_DIFFER = ("data.dataroot", "train.workers", "train.log_every", "train.progress", "train.device",
-                     "train.checkpoint_every", "train.keep_checkpoints", "train.eval_every")
+                     "train.checkpoint_every", "train.keep_checkpoints", "train.eval_every",
+                     "model.image_encoder.checkpoint", "model.decoder.checkpoint")  # recomputation, same maths
 
 
 def _fsync_write(path: Path, data: bytes) -> None:
