@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import json
 import sys
 import tempfile
 import time
@@ -62,6 +61,8 @@ def _noisy_ground_truth(nusc, tokens: list[str], path: Path, copies: int) -> tup
 
 
 def main() -> int:
+    from ego3rt.eval.results import finite_json, write_json
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default=None, help="data root (default: generate the tiny synthetic world)")
     parser.add_argument("--version", default=None)
@@ -130,13 +131,9 @@ def main() -> int:
     print(f"{'what':<64}{'seconds':>10}{'ratio':>8}")
     for name, seconds, ratio in rows:
         print(f"{name:<64}{seconds:>10.3f}{ratio:>8.2f}")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({
-        "data": args.data, "version": args.version, "split": args.split, "samples": len(tokens), "pred_boxes": num_boxes,
-        "threads": torch.get_num_threads(), "rows": [{"name": n, "seconds": s, "ratio": r} for n, s, r in rows],
-    }, indent=2))
-    print(f"wrote {out}")
+    result = {"data": args.data, "version": args.version, "split": args.split, "samples": len(tokens), "pred_boxes": num_boxes,
+              "threads": torch.get_num_threads(), "rows": [{"name": n, "seconds": s, "ratio": r} for n, s, r in rows]}
+    print(f"wrote {write_json(args.out, finite_json(result), indent=2)}")
     return 0
 
 

@@ -98,6 +98,8 @@ def loader_rate(cfg, split: str, workers: int, samples: int) -> float:
 
 
 def main() -> int:
+    from ego3rt.eval.results import finite_json, write_json
+
     import torch
 
     from ego3rt.data import NuScenesDataset
@@ -133,10 +135,7 @@ def main() -> int:
     print(f"{'setting':<28} {'workers':>7} {'samples/s':>10} {'decode-only/s':>14} {'ratio':>6}")
     for r in rows:
         print(f"{r['setting']:<28} {r['workers']:>7} {r['samples_per_s']:>10.2f} {r['decode_only_samples_per_s']:>14.2f} {r['ratio_to_decode_only']:>6.2f}")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"benchmark": "loader", "rows": rows}, indent=2))
-    print(f"wrote {out}")
+    print(f"wrote {write_json(args.out, finite_json({'benchmark': 'loader', 'rows': rows}), indent=2)}")
     return 0
 
 

@@ -23,7 +23,6 @@ import resource
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import torch
 
@@ -67,6 +66,8 @@ def measure_one(preset: str, repeats: int, threads: int, backward: bool = False,
 
 
 def main() -> int:
+    from ego3rt.eval.results import finite_json, write_json
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", default="main,r101_1280,light,effb0_seg,tiny")
     parser.add_argument("--repeats", type=int, default=1)
@@ -100,11 +101,8 @@ def main() -> int:
         r["ratio_to_reference"] = r["seconds"] / reference["seconds"]
         print(f"{r['preset']:<10} {'x'.join(map(str, r['input_hw'][::-1])):>10} {'x'.join(map(str, r['eyes'])):>8} "
               f"{'x'.join(map(str, r['bev_hw'])):>8} {r['params_m']:9.2f} {r['seconds']:8.2f} {r['ratio_to_reference']:6.2f} {r['peak_rss_mb']:8.0f}")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"threads": args.threads, "backward": args.backward, "overrides": args.overrides,
-                               "rows": rows}, indent=2))
-    print(f"wrote {out}")
+    result = {"threads": args.threads, "backward": args.backward, "overrides": args.overrides, "rows": rows}
+    print(f"wrote {write_json(args.out, finite_json(result), indent=2)}")
     return 0
 
 

@@ -25,7 +25,6 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import torch
 
@@ -110,6 +109,8 @@ def measure_one(impl: str, mode: str, fraction: float, repeats: int, threads: in
 
 
 def main() -> int:
+    from ego3rt.eval.results import finite_json, write_json
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fraction", type=float, default=1.0, help="share of the 80 rings of eyes to use")
     parser.add_argument("--repeats", type=int, default=3)
@@ -150,10 +151,7 @@ def main() -> int:
         print(f"{'':<18} sparse vs dense-fused (the sparsity alone): {ratios['sparse_vs_dense_fused']['time']:.2f}x faster, "
               f"{ratios['sparse_vs_dense_fused']['memory']:.2f}x the memory")
         result["ratios"][mode] = ratios
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"wrote {out}")
+    print(f"wrote {write_json(args.out, finite_json(result), indent=2)}")
     return 0
 
 

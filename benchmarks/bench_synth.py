@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import json
 import sys
 import time
 from pathlib import Path
@@ -46,6 +45,8 @@ def _sample_cost(world, scene: int, samples: int) -> tuple[float, float]:
 
 
 def main() -> int:
+    from ego3rt.eval.results import finite_json, write_json
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", nargs="+", default=["352x198", "1600x900"], help="WxH image sizes; the first is the reference")
     parser.add_argument("--samples", type=int, default=3, help="key frames timed per size")
@@ -88,11 +89,8 @@ def main() -> int:
             wall = time.perf_counter() - wall
         demo = {"scenes": cfg.scenes, "samples": cfg.scenes * cfg.samples_per_scene, "workers": cfg.workers, "wall_s": wall}
         print(f"demo preset: {demo['samples']} samples in {wall:.1f} s wall ({cfg.workers} workers)")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"benchmark": "synth", "cameras": 6, "lidar_rays": 32 * 1084, "rows": rows, "demo": demo,
-                               "numpy": np.__version__}, indent=1))
-    print(f"wrote {out}")
+    result = {"benchmark": "synth", "cameras": 6, "lidar_rays": 32 * 1084, "rows": rows, "demo": demo, "numpy": np.__version__}
+    print(f"wrote {write_json(args.out, finite_json(result), indent=1)}")
     return 0
 
 

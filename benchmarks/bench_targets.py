@@ -13,7 +13,6 @@ References in the same run (ratios in the table):
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -64,6 +63,8 @@ def loop_heatmaps(boxes: list[torch.Tensor], labels: list[torch.Tensor], grid: B
 
 
 def main() -> int:
+    from ego3rt.eval.results import finite_json, write_json
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--objects", type=int, default=60, help="boxes per sample (nuScenes mean is ~40)")
@@ -115,10 +116,8 @@ def main() -> int:
     for name, t, ref_name, ref in rows:
         print(f"{name:24s} {t * 1e3:9.1f}   {ref_name:22s} {ref * 1e3:9.1f} {t / ref:7.2f}")
         results.append({"what": name, "ms": t * 1e3, "reference": ref_name, "reference_ms": ref * 1e3, "ratio": t / ref})
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"batch": args.batch, "objects": args.objects, "threads": args.threads,
-                                    "rows": results}, indent=2))
-    print(f"wrote {args.out}")
+    result = {"batch": args.batch, "objects": args.objects, "threads": args.threads, "rows": results}
+    print(f"wrote {write_json(args.out, finite_json(result), indent=2)}")
     return 0
 
 

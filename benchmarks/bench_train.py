@@ -16,7 +16,6 @@ imports included) or torch.cuda.max_memory_allocated (GPU).
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import statistics
 import sys
@@ -98,6 +97,8 @@ def _in_child(function, *args) -> dict[str, float]:
 
 
 def main() -> int:
+    from ego3rt.eval.results import finite_json, write_json
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="tiny")
     parser.add_argument("--data", default=None, help="a nuScenes-format root (default: generate the --world preset)")
@@ -150,10 +151,7 @@ def main() -> int:
     print(f"{'fwd+bwd reference peak MiB':<34}{rss_before:>12.0f}")
     print(f"{'loop / reference peak memory':<34}{peak_loop / rss_before:>12.2f}")
     print(f"device {device}, {threads} threads, batch {cfg.train.batch_size}, {args.steps} steps after {args.skip}")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1))
-    print(f"wrote {out}")
+    print(f"wrote {write_json(args.out, finite_json(result), indent=1)}")
     return 0
 
 

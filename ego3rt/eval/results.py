@@ -145,14 +145,14 @@ class ResultsWriter:
         return write_json(path, self.as_dict())
 
 
-def write_json(path: str | Path, data: Any) -> Path:
+def write_json(path: str | Path, data: Any, indent: int | None = None) -> Path:
     """Write JSON atomically: a crash mid-write leaves any previous file intact."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(data, f, allow_nan=False)
+            json.dump(data, f, allow_nan=False, indent=indent)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

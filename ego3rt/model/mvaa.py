@@ -21,6 +21,8 @@ Two implementations with identical results:
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 from torch import Tensor, nn
 
@@ -173,7 +175,7 @@ class MVAA(nn.Module):
         weights = self.sparse_weights(query, pairs, n)  # p h l k
         # Each camera's pairs read that camera's maps, projected and sampled one camera at a time.
         counts = torch.bincount(pairs[:, 1] * b + pairs[:, 0], minlength=b * n).tolist()  # groups in (n, b) order
-        stops = torch.tensor(counts).cumsum(0).tolist()
+        stops = list(itertools.accumulate(counts))
         segments = [(stop - count, stop, (group % b) * n + group // b) for group, (count, stop) in enumerate(zip(counts, stops))]
         maps = [f.reshape(b * n, c, *f.shape[-2:]) for f in features]  # (b n) c h_l w_l
         grids = (2 * locations - 1).transpose(0, 1).contiguous()  # h p l k 2
