@@ -91,8 +91,15 @@ def test_refusals(tmp_path: Path) -> None:
     with pytest.raises(UserError, match=r"config does not match the checkpoint: train\.lr: 0\.02 here, 0\.01"):
         train(standin_config(epochs=1, lr=2e-2), tmp_path, resume=True, parts=standin_parts())
     train(standin_config(epochs=1, workers=1), tmp_path, resume=True, parts=standin_parts())  # finished: no-op
-    with pytest.raises(UserError, match="bf16"):
-        train(standin_config(epochs=1, amp="bf16", device="cpu"), tmp_path / "b", parts=standin_parts())
+    import ego3rt.precision
+
+    ego3rt.precision.cpu_bf16_features.cache_clear()
+    with pytest.MonkeyPatch.context() as patch:  # a CPU without bf16 units
+        patch.setattr(ego3rt.precision.torch.cpu, "_is_amx_tile_supported", lambda: False)
+        patch.setattr(ego3rt.precision.torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+        with pytest.raises(UserError, match="train.precision: bf16 needs a CPU with AMX-BF16 or AVX512-BF16"):
+            train(standin_config(epochs=1, precision="bf16", device="cpu"), tmp_path / "b", parts=standin_parts())
+    ego3rt.precision.cpu_bf16_features.cache_clear()
 
 
 def test_best_checkpoint_and_log_records(tmp_path: Path) -> None:

@@ -33,16 +33,19 @@ def run_inference(
     writer: ResultsWriter | None = None,
     meter: SegmentationMeter | None = None,
     progress: bool = False,
-    autocast: bool = False,
+    dtype: torch.dtype | None = None,
 ) -> int:
     """Run ``model(images, cameras)`` over every Batch of ``loader``; returns the number of samples.
 
     Detections (when ``writer`` and ``decode`` are given and ``out.det`` exists) go into ``writer``
     in the global frame via each sample's ``global_from_bev``; segmentation (when ``meter`` is
     given, ``out.seg`` exists and the batch has ``maps``) is scored as sigmoid(out.seg) against
-    ``batch.maps``. The model is put in eval mode (and restored afterwards).
+    ``batch.maps``. ``dtype``: autocast dtype (torch.bfloat16) or None for fp32 (see
+    :mod:`ego3rt.precision`). The model is put in eval mode (and restored afterwards).
     """
     from tqdm import tqdm
+
+    from ego3rt.precision import autocast
 
     device = torch.device(device)
     was_training = model.training
@@ -51,7 +54,7 @@ def run_inference(
     try:
         for batch in tqdm(loader, desc="inference", unit="batch", disable=not progress, leave=False):
             batch = batch.to(device)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast and device.type == "cuda"):
+            with autocast(device, dtype):
                 out = model(batch.images, batch.cameras)
             det, seg = getattr(out, "det", None), getattr(out, "seg", None)
             if writer is not None and decode is not None and det:  # [] or None: no detection head

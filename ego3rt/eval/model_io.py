@@ -33,7 +33,10 @@ def load_trained_model(checkpoint: str | Path, dataroot: str | None, device: tor
             f"{state['path']}: weights do not match the model of its config "
             f"({len(missing)} missing, {len(unexpected)} unexpected, e.g. {first})"
         )
-    return model.to(device).eval(), cfg, state
+    model = model.to(device)
+    if cfg.train.channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    return model.eval(), cfg, state
 
 
 def load_run(checkpoint: str | Path, args: Any) -> tuple[nn.Module, Any, dict[str, Any]]:

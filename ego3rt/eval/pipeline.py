@@ -44,8 +44,11 @@ def infer_split(
         distributed = info is not None and info.enabled
         loader = build_loader(cfg, split, train=False, batch_size=cfg.eval.batch_size, workers=cfg.train.workers,
                               distributed=distributed)
+    from ego3rt.precision import autocast_dtype
+
+    dtype = autocast_dtype(cfg.eval.precision, device, "eval.precision")
     writer = ResultsWriter(max_boxes=cfg.eval.max_boxes_per_sample)
-    run_inference(model, loader, device, decode, writer, meter, progress=progress)
+    run_inference(model, loader, device, decode, writer, meter, progress=progress, dtype=dtype)
     return writer if gather_outputs(writer, meter, info) else None
 
 

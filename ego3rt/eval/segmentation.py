@@ -78,7 +78,7 @@ class SegmentationMeter:
         """
         b, c = probs.shape[:2]
         t = len(self.thresholds)
-        bucket = torch.bucketize(probs.double(), self.thresholds.to(probs.device))  # b c h w, in [0, T]
+        bucket = torch.bucketize(probs.double().contiguous(), self.thresholds.to(probs.device))  # b c h w, in [0, T]
         key = ((torch.arange(b * c, device=probs.device).view(b, c, 1, 1) * 2 + truth.long()) * (t + 1) + bucket)
         if valid is not None:
             key = key[valid.bool().expand_as(truth)]

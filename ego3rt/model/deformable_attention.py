@@ -11,6 +11,7 @@ from torch import Tensor, nn
 
 from ego3rt.model.fused_sampling import sample_sum
 from ego3rt.model.sampling import offset_bias_pattern, wrapped_locations
+from ego3rt.precision import at_least_fp32
 
 
 class DeformableAttention(nn.Module):
@@ -50,10 +51,10 @@ class DeformableAttention(nn.Module):
             raise ValueError(f"values/reference: expected {self.levels} maps and reference ({b}, {q}, 2), "
                              f"got {len(values)} maps and {tuple(reference.shape)}")
         h, l, k = self.heads, self.levels, self.points
-        sizes = torch.tensor([[v.shape[-1], v.shape[-2]] for v in values], dtype=query.dtype, device=query.device)  # l 2 (w h)
+        sizes = torch.tensor([[v.shape[-1], v.shape[-2]] for v in values], dtype=at_least_fp32(query).dtype, device=query.device)  # l 2 (w h)
         offsets = self.sampling_offsets(query).view(b, q, h, l, k, 2)
-        locations = reference[:, :, None, None, None, :] + offsets / sizes[None, None, None, :, None, :]  # b q h l k 2
-        weights = self.attention_weights(query).view(b, q, h, l * k).softmax(-1).view(b, q, h, l, k)
+        locations = at_least_fp32(reference)[:, :, None, None, None, :] + at_least_fp32(offsets) / sizes[None, None, None, :, None, :]  # b q h l k 2
+        weights = at_least_fp32(self.attention_weights(query)).view(b, q, h, l * k).softmax(-1).view(b, q, h, l, k)
         if wrap_x:
             locations = torch.stack([wrapped_locations(locations[..., i, :, :], v.shape[-1]) for i, v in enumerate(values)], -3)
         grids = (2 * locations - 1).permute(2, 0, 1, 3, 4, 5).reshape(h, b * q, l, k, 2)

@@ -15,12 +15,14 @@ from ego3rt.model.eyes import ImaginaryEyes
 from ego3rt.model.heads import DetectionHead, SegmentationHead
 from ego3rt.model.image_features import ImageFeatures
 from ego3rt.model.tracing import trace_back
+from ego3rt.precision import at_least_fp32, full_precision
 
 
 @dataclass
 class Ego3RTOutput:
     """polar (B, C, R, S) eye features; bev (B, C, H, W) on the det grid (after the augmentation warp);
-    det: one dict per task group (see :class:`DetectionHead`) or []; seg (B, 5, Hs, Ws) logits or None."""
+    det: one dict per task group (see :class:`DetectionHead`) or []; seg (B, 5, Hs, Ws) logits or None.
+    All fp32, also when the model runs under bf16 autocast."""
 
     polar: Tensor
     bev: Tensor
@@ -45,17 +47,20 @@ class Ego3RT(nn.Module):
         bev_from_aug (B, 3, 3) augmented-BEV -> BEV metric transform, or None."""
         self._check(images, cameras, bev_from_aug)
         features = self.image_features(images, cameras.valid)                   # L x (b n c h_l w_l)
-        reference, _, attend = trace_back(self.eyes.positions, cameras)         # b n q 2, b n q
+        with full_precision(images.device):  # geometry in fp32, also under autocast
+            reference, _, attend = trace_back(self.eyes.positions, cameras)     # b n q 2, b n q
         content, pos = self.eyes.content_and_position()                         # q c, q c
         eyes = self.decoder(content, pos, reference, attend, features)          # b q c
-        polar = eyes.transpose(1, 2).unflatten(2, self.eyes.shape)              # b c r s
-        bev = self.eyes.to_bev(polar)                                           # b c h w
-        if bev_from_aug is not None:
-            bev = warp_bev(bev, bev_from_aug, self.det_grid)
+        polar = at_least_fp32(eyes.transpose(1, 2).unflatten(2, self.eyes.shape))  # b c r s
+        with full_precision(images.device):
+            bev = self.eyes.to_bev(polar)                                       # b c h w
+            if bev_from_aug is not None:
+                bev = warp_bev(bev, at_least_fp32(bev_from_aug), self.det_grid)
         encoded = self.bev_encoder(bev)
         det = self.det_head(encoded) if self.det_head is not None else []
         seg = self.seg_head(encoded) if self.seg_head is not None else None
-        return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=seg)
+        det = [{name: at_least_fp32(x) for name, x in task.items()} for task in det]  # fp32, whatever autocast did
+        return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=None if seg is None else at_least_fp32(seg))
 
     def _check(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None) -> None:
         b, n = cameras.batch_size, cameras.num_cameras

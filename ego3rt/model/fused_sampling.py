@@ -22,6 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from ego3rt.precision import at_least_fp32
+
 BILINEAR, ZEROS = 0, 0  # grid_sampler_2d's codes for mode="bilinear", padding_mode="zeros"
 
 
@@ -33,7 +35,7 @@ def sample_sum(maps: list[Tensor], grids: Tensor, weights: Tensor, segments: lis
     level ([-1, 1], align_corners=False; with ``wrap_x`` of the map with its first column repeated
     after its last); weights (M, P, L, K); segments: (start, stop, group) ranges of P, in order,
     covering P; projection: (weight (C, C), bias (C)) applied to every pixel of the maps, or None.
-    returns (M, C / M, P).
+    returns (M, C / M, P) in fp32 (fp64 for fp64 inputs), whatever autocast does.
     """
     m, p, levels, k, _ = grids.shape
     if len(maps) != levels or weights.shape != (m, p, levels, k):
@@ -45,7 +47,13 @@ def sample_sum(maps: list[Tensor], grids: Tensor, weights: Tensor, segments: lis
     if [start for start, _, _ in segments] != [0] + stops[:-1] or (stops and stops[-1] != p):
         raise ValueError(f"segments: expected consecutive (start, stop, group) ranges covering 0..{p}, got {segments}")
     weight, bias = projection if projection is not None else (None, None)
-    return _SampleSum.apply(grids, weights, tuple(segments), wrap_x, weight, bias, *maps)
+    # Always in fp32, also under (bf16) autocast on any device: sampling locations and the
+    # attention-weighted sums need it. Casting here (not inside the Function) lets autograd cast
+    # the gradients back to each input's dtype.
+    with torch.autocast(grids.device.type, enabled=False):
+        weight, bias = (None, None) if weight is None else (at_least_fp32(weight), at_least_fp32(bias))
+        return _SampleSum.apply(at_least_fp32(grids), at_least_fp32(weights), tuple(segments), wrap_x, weight, bias,
+                                *[at_least_fp32(f) for f in maps])
 
 
 def _values(feature: Tensor, heads: int, weight: Tensor | None, bias: Tensor | None, wrap_x: bool) -> Tensor:
@@ -59,7 +67,6 @@ def _values(feature: Tensor, heads: int, weight: Tensor | None, bias: Tensor | N
 
 class _SampleSum(torch.autograd.Function):
     @staticmethod
-    @torch.amp.custom_fwd(device_type="cuda", cast_inputs=torch.float32)
     def forward(ctx, grids, weights, segments, wrap_x, weight, bias, *maps):
         m = grids.shape[0]
         out = grids.new_zeros(m, maps[0].shape[1] // m, grids.shape[1])
@@ -79,8 +86,12 @@ class _SampleSum(torch.autograd.Function):
         return out
 
     @staticmethod
-    @torch.amp.custom_bwd(device_type="cuda")
     def backward(ctx, grad_out):
+        with torch.autocast(grad_out.device.type, enabled=False):  # also when backward() runs under autocast
+            return _SampleSum._backward(ctx, at_least_fp32(grad_out))
+
+    @staticmethod
+    def _backward(ctx, grad_out):
         grids, weights, weight, bias, *maps = ctx.saved_tensors
         need_grids, need_weights, _, _, need_w, need_b, *need_maps = ctx.needs_input_grad
         m = grids.shape[0]

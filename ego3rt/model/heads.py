@@ -12,10 +12,20 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ego3rt.classes import MAP_CLASSES, TASK_GROUPS
+from ego3rt.precision import at_least_fp32, full_precision
 
 # name -> channels of every CenterPoint sub-head except the heatmap.
 REGRESSION_HEADS = {"reg": 2, "height": 1, "dim": 3, "rot": 2, "vel": 2}
 NUM_ATTRIBUTES = 8
+
+
+class OutputConv(nn.Conv2d):
+    """The last conv of a head, always in fp32 (also under bf16 autocast): scores and box codes keep
+    their resolution (bf16 would round a logit of 2 to steps of 1/64 and create ties in the ranking)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        with full_precision(x.device):
+            return super().forward(at_least_fp32(x))
 
 
 def _conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
@@ -24,7 +34,7 @@ def _conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
 
 def _sub_head(channels: int, out: int) -> nn.Sequential:
     """Two 3x3 convs: conv + BN + ReLU, then the output conv."""
-    return nn.Sequential(_conv_bn_relu(channels, channels), nn.Conv2d(channels, out, 3, padding=1))
+    return nn.Sequential(_conv_bn_relu(channels, channels), OutputConv(channels, out, 3, padding=1))
 
 
 class DetectionHead(nn.Module):
@@ -57,7 +67,7 @@ class SegmentationHead(nn.Module):
             nn.Sequential(nn.Conv2d(dim, channels, 1, bias=False), nn.BatchNorm2d(channels), nn.ReLU(inplace=True))
             for _ in MAP_CLASSES
         )
-        self.predict = nn.ModuleList(nn.Conv2d(channels, 1, 3, padding=1) for _ in MAP_CLASSES)
+        self.predict = nn.ModuleList(OutputConv(channels, 1, 3, padding=1) for _ in MAP_CLASSES)
 
     def forward(self, bev: Tensor) -> Tensor:
         maps = []

@@ -28,6 +28,7 @@ from torch import Tensor, nn
 
 from ego3rt.model.fused_sampling import sample_sum
 from ego3rt.model.sampling import deformable_aggregate, offset_bias_pattern
+from ego3rt.precision import at_least_fp32
 
 
 class MVAA(nn.Module):
@@ -86,7 +87,7 @@ class MVAA(nn.Module):
         return out
 
     def _sizes(self, features: list[Tensor], like: Tensor) -> Tensor:
-        return torch.tensor([[f.shape[-1], f.shape[-2]] for f in features], dtype=like.dtype, device=like.device)  # l 2
+        return torch.tensor([[f.shape[-1], f.shape[-2]] for f in features], dtype=at_least_fp32(like).dtype, device=like.device)  # l 2
 
     def _check(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> None:
         b, q, _ = query.shape
@@ -116,7 +117,7 @@ class MVAA(nn.Module):
         b, q, _ = query.shape
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points
-        logits = self._logits(query)[:, :, :n].view(b, q, n, h, l * k)
+        logits = at_least_fp32(self._logits(query)[:, :, :n]).view(b, q, n, h, l * k)  # softmax in fp32
         mask = attend.permute(0, 2, 1)[..., None, None]  # b q n 1 1
         logits = logits.masked_fill(~mask, float("-inf"))
         weights = logits.permute(0, 1, 3, 2, 4).reshape(b, q, h, n * l * k).softmax(-1)
@@ -128,7 +129,7 @@ class MVAA(nn.Module):
         n = attend.shape[1]
         offsets = self._offsets(query)[:, :, :n].reshape(b, q, n, self.heads, self.scales, self.points, 2)
         ref = reference.permute(0, 2, 1, 3)[:, :, :, None, None, None, :]  # b q n 1 1 1 2
-        return ref + offsets / self._sizes(features, query)[:, None, :]
+        return at_least_fp32(ref) + at_least_fp32(offsets) / self._sizes(features, query)[:, None, :]
 
     def _dense(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
         b, q, c = query.shape
@@ -156,7 +157,7 @@ class MVAA(nn.Module):
         """(P, heads, L, K) weights of the pairs (b, n, q): one softmax per (eye, head) over its pairs."""
         b, q, _ = query.shape
         h, l, k = self.heads, self.scales, self.points
-        logits = self._per_view(self._logits, query, pairs, num_views).view(-1, h, l * k)
+        logits = at_least_fp32(self._per_view(self._logits, query, pairs, num_views)).view(-1, h, l * k)  # softmax in fp32
         eye = pairs[:, 0] * q + pairs[:, 2]  # p
         peak = logits.new_full((b * q, h), float("-inf"))
         peak = peak.scatter_reduce(0, eye[:, None].expand(-1, h), logits.detach().amax(-1), "amax")
@@ -171,7 +172,7 @@ class MVAA(nn.Module):
         pairs = self.pairs(attend)  # p 3 (b n q), sorted by camera (n, b)
         offsets = self._per_view(self._offsets, query, pairs, n)  # p (h l k 2)
         ref = reference[pairs[:, 0], pairs[:, 1], pairs[:, 2]]  # p 2
-        locations = ref[:, None, None, None] + offsets.view(-1, h, l, k, 2) / self._sizes(features, query)[:, None]  # p h l k 2
+        locations = at_least_fp32(ref)[:, None, None, None] + at_least_fp32(offsets).view(-1, h, l, k, 2) / self._sizes(features, query)[:, None]  # p h l k 2
         weights = self.sparse_weights(query, pairs, n)  # p h l k
         # Each camera's pairs read that camera's maps, projected and sampled one camera at a time.
         counts = torch.bincount(pairs[:, 1] * b + pairs[:, 0], minlength=b * n).tolist()  # groups in (n, b) order
@@ -181,5 +182,5 @@ class MVAA(nn.Module):
         grids = (2 * locations - 1).transpose(0, 1).contiguous()  # h p l k 2
         projection = (self.value_proj.weight, self.value_proj.bias)
         sampled = sample_sum(maps, grids, weights.transpose(0, 1).contiguous(), segments, projection)  # h c' p
-        out = query.new_zeros(c, b * q).index_add(1, pairs[:, 0] * q + pairs[:, 2], sampled.reshape(c, -1))  # c (b q)
+        out = sampled.new_zeros(c, b * q).index_add(1, pairs[:, 0] * q + pairs[:, 2], sampled.reshape(c, -1))  # c (b q)
         return out.T.view(b, q, c)

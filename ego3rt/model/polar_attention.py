@@ -13,6 +13,8 @@ import math
 import torch
 from torch import Tensor, nn
 
+from ego3rt.precision import at_least_fp32
+
 
 class PolarAttention(nn.Module):
     def __init__(self, dim: int, length: int, heads: int = 8, qk_dim: int = 16, v_dim: int = 32) -> None:
@@ -39,7 +41,7 @@ class PolarAttention(nn.Module):
             + torch.einsum("nihd,ijd->nhij", q, rq)
             + torch.einsum("njhd,ijd->nhij", k, rk.transpose(0, 1))
         ) / math.sqrt(dq)
-        attn = logits.softmax(-1)  # n h i j
+        attn = at_least_fp32(logits).softmax(-1).to(v.dtype)  # n h i j, softmax in fp32
         out = torch.einsum("nhij,njhd->nihd", attn, v) + torch.einsum("nhij,ijd->nihd", attn, rv)
         out = self.output_proj(out.reshape(b, s, r, h * dv)).permute(0, 2, 1, 3)
         return out

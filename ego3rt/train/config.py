@@ -45,7 +45,10 @@ class TrainConfig:
     grad_clip: float = 35.0  # max global L2 norm; 0 disables clipping
     # Devices and precision.
     device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
-    amp: Literal["auto", "off", "bf16"] = "auto"  # "auto" = bf16 autocast on CUDA, off on CPU
+    # "auto": bf16 autocast on a CUDA device with bf16 and on a CPU with AMX / AVX512-BF16, else fp32
+    # (see ego3rt.precision); "bf16": always (an error where the device lacks it); "fp32": never.
+    precision: Literal["auto", "fp32", "bf16"] = "auto"
+    channels_last: bool = True  # convolutions in NHWC memory layout (faster on CPU and on GPUs)
     sync_bn: bool = True  # SyncBatchNorm when more than one CUDA process
     # Bookkeeping.
     log_every: int = 10  # optimiser steps between log lines
@@ -76,11 +79,14 @@ class TrainConfig:
             raise ValueError(f"train.min_lr must be in [0, train.lr], got {self.min_lr}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"train.device must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
+        if self.precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"train.precision must be 'auto', 'fp32' or 'bf16', got {self.precision!r}")
 
 
 @dataclass(frozen=True)
 class EvalConfig:
     seg_threshold: float = 0.5
     batch_size: int = 1
+    precision: Literal["auto", "fp32", "bf16"] = "auto"  # as train.precision, for eval / predict / visualize
     max_boxes_per_sample: int = 500  # the nuScenes detection challenge's limit
     decode: DecodeConfig = field(default_factory=DecodeConfig)

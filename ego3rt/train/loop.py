@@ -1,7 +1,8 @@
 """The training loop: ``train(cfg, out_dir, resume=False) -> checkpoint``.
 
 One process, or one per device under ``torchrun`` (DDP; gradients averaged over ranks).
-Per optimiser step: ``accumulate`` micro-batches forward + backward (bf16 autocast on CUDA),
+Per optimiser step: ``accumulate`` micro-batches forward + backward (bf16 autocast where the
+device has it, ``train.precision``; convolutions channels_last, ``train.channels_last``),
 the losses averaged over ranks and checked for NaN, gradients clipped, AdamW, the schedule.
 Every ``log_every`` steps a record goes to ``RUN/log.jsonl`` and TensorBoard; every
 ``checkpoint_every`` steps and at each epoch end a checkpoint; every ``eval_every`` epochs an
@@ -28,6 +29,7 @@ import torch
 from tqdm import tqdm
 
 from ego3rt.errors import UserError
+from ego3rt.precision import autocast, autocast_dtype
 from ego3rt.train import checkpoint as ckpt
 from ego3rt.train.distributed import DistInfo, barrier, cleanup, gather_to_main, init_distributed, mean_over_ranks, unwrap, wrap_model
 from ego3rt.train.logging import RunLogger
@@ -61,9 +63,7 @@ def train(cfg: Any, out_dir: Path, resume: bool = False, parts: TrainParts | Non
 class _Trainer:
     def __init__(self, cfg: Any, run_dir: Path, parts: TrainParts, info: DistInfo) -> None:
         self.cfg, self.tc, self.run_dir, self.parts, self.info = cfg, cfg.train, run_dir, parts, info
-        if self.tc.amp == "bf16" and info.device.type != "cuda":
-            raise UserError("train.amp: 'bf16' autocast is for CUDA only; use 'auto' or 'off' on the CPU")
-        self.autocast = info.device.type == "cuda" and self.tc.amp in ("auto", "bf16")
+        self.dtype = autocast_dtype(self.tc.precision, info.device, "train.precision")  # bf16 or None (fp32)
 
     # ----------------------------------------------------------------------------- setup
     def _build(self, saved: dict | None) -> None:
@@ -76,7 +76,10 @@ class _Trainer:
         backbone = list(self.parts.backbone_parameters(model))
         if saved is not None:
             model.load_state_dict(saved["model"])
-        self.model = wrap_model(model.to(info.device), info, tc.sync_bn)
+        model = model.to(info.device)
+        if tc.channels_last:
+            model = model.to(memory_format=torch.channels_last)
+        self.model = wrap_model(model, info, tc.sync_bn)
         if not info.is_main:  # rank 0 first: it may build caches (the data index) the others then read
             barrier(info)
         self.loader = self.parts.build_loader(self.cfg, self.cfg.data.train_split, True, tc.batch_size, tc.workers, info.enabled)
@@ -188,7 +191,7 @@ class _Trainer:
             sync = index == len(micro_batches) - 1
             no_sync = self.model.no_sync() if (self.info.enabled and not sync) else contextlib.nullcontext()
             with no_sync:
-                with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.autocast):
+                with autocast(self.info.device, self.dtype):
                     named = self.parts.losses(self.model, batch, self.info.device, self.cfg)
                 total = sum(named.values())
                 (total / len(micro_batches)).backward()

@@ -69,12 +69,16 @@ def draw_model_sample(model: Any, cfg: Any, dataset: Any, position: int, out: Pa
     from ego3rt.eval.model_io import decoder_for
     from ego3rt.viz.sample import render_sample
 
+    from ego3rt.precision import autocast, autocast_dtype
+
     batch = collate([dataset[position]])
     model_device = next(model.parameters()).device
     eyes = getattr(model, "eyes", None)
+    dtype = autocast_dtype(getattr(getattr(cfg, "eval", None), "precision", "fp32"), model_device, "eval.precision")
     with torch.no_grad():
-        output = model(batch.images.to(model_device), batch.cameras.to(model_device))
-        bev_features = eyes.to_bev(output.polar[:1])[0] if eyes is not None else None
+        with autocast(model_device, dtype):
+            output = model(batch.images.to(model_device), batch.cameras.to(model_device))
+        bev_features = eyes.to_bev(output.polar[:1].float())[0] if eyes is not None else None
     detections = decoder_for(cfg)(output.det)[0] if output.det else None
     polar_grid = eyes.polar if eyes is not None and getattr(eyes, "layout", "polar") == "polar" else None
     pictures = render_sample(
