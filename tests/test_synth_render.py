@@ -110,3 +110,47 @@ def test_map_table_semantic_prior(nusc):
         rows, cols = mask.mask().shape
         margin = 60.0 / mask.resolution  # render_ego_centric_map crops 40 m * sqrt(2) around the ego
         assert margin < px[0] < cols - margin and margin < py[0] < rows - margin
+
+
+ORIENTED_STYLES = {"car": "CAR", "truck": "TRUCK", "bus": "BUS", "trailer": "TRAILER", "construction_vehicle": "CONSTRUCTION",
+                   "pedestrian": "PEDESTRIAN", "motorcycle": "RIDER", "bicycle": "CYCLE"}
+
+
+def _render_alone(world: SynthWorld, name: str, yaw_from_camera: float, distance: float):
+    """One agent of class ``name`` (mean size, base colour) ``distance`` m ahead of CAM_FRONT, turned
+    by ``yaw_from_camera`` from the ego's heading (pi: its front faces the camera); returns its pixels (P, 3) in [0, 1]."""
+    from dataclasses import replace
+
+    from ego3rt.synth import paint
+    from ego3rt.synth.agents import BASE_COLOUR, MEAN_LWH
+    from ego3rt.synth.raycast import Boxes
+    from ego3rt.synth.render import render_camera
+    from ego3rt.synth.world import calibration_matrix
+
+    cal = world.rig.cameras[0]
+    ego = world.ego_pose(0, 0.0)
+    l, w, h = MEAN_LWH[name]
+    x, y = (ego @ np.array([distance, 0.0, 0.0, 1.0]))[:2]
+    yaw = np.arctan2(ego[1, 0], ego[0, 0]) + yaw_from_camera
+    solids = replace(world.solids(0, 0), boxes=Boxes.from_boxes(np.array([[x, y, h / 2, l, w, h, yaw]])),
+                     colour=np.array([BASE_COLOUR[name]], np.float32), style=np.array([getattr(paint, ORIENTED_STYLES[name])]),
+                     state=np.array([paint.DRIVING]), num_agents=1, agent_shadows=(),
+                     sun=np.array([0.0, 0.0, 1.0]))  # overhead: front and back faces get the same light
+    rgb, ids, _ = render_camera(solids, np.array(cal.intrinsic), ego @ calibration_matrix(cal), world.cfg.image_size,
+                                np.random.default_rng(0))
+    return rgb[ids == 0].astype(np.float64) / 255
+
+
+@pytest.mark.parametrize("name", list(ORIENTED_STYLES))
+def test_front_and_back_of_every_oriented_class_look_different(world, name):
+    """The same agent seen from its front and from its back: the mean colour of its pixels differs,
+    so its heading can be told from one image (barriers and cones may stay symmetric)."""
+    distance = 6.0 if name in ("pedestrian", "motorcycle", "bicycle") else 20.0 if name in ("bus", "trailer") else 12.0
+    front = _render_alone(world, name, np.pi, distance)
+    back = _render_alone(world, name, 0.0, distance)
+    assert len(front) > 100 and len(back) > 100
+    assert np.abs(front.mean(0) - back.mean(0)).max() > 0.025, (name, front.mean(0), back.mean(0))
+    if name in ("car", "truck", "bus", "construction_vehicle", "motorcycle"):  # headlights ahead, red lamps behind
+        white = lambda px: (px.min(1) > 0.8).sum()  # noqa: E731
+        red = lambda px: ((px[:, 0] > 0.6) & (px[:, 1] < 0.2) & (px[:, 2] < 0.2) & (px[:, 0] > 3 * px[:, 1])).sum()  # noqa: E731
+        assert white(front) > white(back) and red(back) > red(front), (name, white(front), white(back), red(front), red(back))

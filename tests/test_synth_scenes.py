@@ -72,3 +72,37 @@ def test_moving_agents_head_where_they_go_and_some_turn():
         assert (speed < 15.0).all()  # no jumps
         turns += int((np.abs(pose[-1, :, 2] - pose[0, :, 2]) > np.radians(20)).sum())
     assert turns >= 3
+
+
+ORIENTED = ("car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle")
+
+
+def test_headings_are_not_symmetric_under_a_half_turn(tiny_world):
+    """From the annotation tables: per class with an orientation, agents along a road face the way
+    right-hand traffic goes on their side of it (Town.traffic_heading) far more often than the
+    opposite way (carparks, intersections and crossings have no side and are left out). A world drawing yaw or
+    yaw + pi at random (the old parked cycles, construction vehicles, walkers) gives both equally often."""
+    from nuscenes.eval.detection.utils import category_to_detection_name
+    from nuscenes.nuscenes import NuScenes
+    from pyquaternion import Quaternion
+
+    nusc = NuScenes(tiny_world.version, str(tiny_world.dataroot), verbose=False)
+    town = SynthWorld(load_synth_config("tiny")).town
+    counts = {name: [0, 0] for name in ORIENTED}  # with the traffic, against it
+    first = {}
+    for ann in nusc.sample_annotation:  # one heading per instance: its first annotation
+        first.setdefault(ann["instance_token"], ann)
+    for ann in first.values():
+        name = category_to_detection_name(ann["category_name"])
+        if name not in counts:
+            continue
+        x, y = ann["translation"][:2]
+        if any(x0 <= x <= x1 and y0 <= y <= y1 for x0, y0, x1, y1 in town.carparks + town.intersections + tuple(r for r, _ in town.crossings)):
+            continue
+        yaw = Quaternion(ann["rotation"]).yaw_pitch_roll[0]
+        agreement = np.cos(yaw - town.traffic_heading(np.array(ann["translation"][:2])))
+        if abs(agreement) > 0.7:
+            counts[name][int(agreement < 0)] += 1
+    for name, (along, against) in counts.items():
+        assert along >= 2, (name, counts)
+        assert along >= 2 * against, (name, counts)

@@ -15,7 +15,7 @@ from ego3rt.synth.raycast import GROUND, Boxes, Window, cast
 from ego3rt.synth.render import BUILDING, Solids
 
 ELEVATION_DEG = (-30.67, 10.67)
-BOX_INTENSITY = np.array([25, 45, 15, 15, 30, 80, 70], dtype=np.float32)  # per surface style
+BOX_INTENSITY = np.array([25, 45, 15, 15, 30, 80, 70, 45, 45, 45, 45], dtype=np.float32)  # per surface style (synth.paint)
 AZIMUTH_MARGIN = math.radians(3.0)  # the lidar's small tilt bends each column's world azimuth
 
 

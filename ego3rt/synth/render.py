@@ -3,8 +3,9 @@
 Pixel (u, v) (column, row) casts the ray through its centre (u + 0.5, v + 0.5), in the pixel
 convention of :mod:`ego3rt.geometry`; the ray's direction in the camera frame is
 K^-1 [u + 0.5, v + 0.5, 1]. Surfaces: the ground (colour and texture by map layer, markings),
-the agents' boxes (a colour per instance, details by class, shading by face normal), the
-buildings (facades with windows) and the sky; a little haze and sensor noise on top.
+the agents' boxes (a colour per instance, details by class and face, :mod:`ego3rt.synth.paint`;
+shading by face normal), the buildings (facades with windows) and the sky; a little haze and
+sensor noise on top.
 """
 
 from __future__ import annotations
@@ -14,10 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ego3rt.synth.ground import Ground
+from ego3rt.synth.paint import BUILDING, paint_agents, paint_buildings
 from ego3rt.synth.raycast import GROUND, Boxes, Hits, Window, cast
 from ego3rt.synth.shadows import SHADE, in_agent_shadows
-
-BUILDING, VEHICLE, PEDESTRIAN, RIDER, CYCLE, CONE, BARRIER = range(7)  # surface styles
 
 
 @dataclass(frozen=True)
@@ -26,12 +26,17 @@ class Solids:
 
     boxes: Boxes
     colour: np.ndarray  # (K, 3) float32
-    style: np.ndarray  # (K,) int
+    style: np.ndarray  # (K,) int: surface styles of ego3rt.synth.paint
     num_agents: int
     ground: Ground
     sun: np.ndarray  # (3,) unit vector towards the sun
     building_shadows: np.ndarray | None = None  # (rows, cols) bool on the ground raster's cells
     agent_shadows: tuple[np.ndarray, ...] = ()  # per agent its ground shadow polygon (P, 2)
+    state: np.ndarray | None = None  # (K,) int light states of ego3rt.synth.paint (None: all OFF)
+
+    def __post_init__(self) -> None:
+        if self.state is None:
+            object.__setattr__(self, "state", np.zeros(len(self.style), dtype=np.int64))
 
 
 def camera_rays(intrinsic: np.ndarray, global_from_cam: np.ndarray, size_wh: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -81,35 +86,21 @@ def _sky(dirs: np.ndarray) -> np.ndarray:
     return horizon + (zenith - horizon) * up
 
 
-def _box_colours(solids: Solids, k: np.ndarray, local: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """(P, 3) colours of P box hits: the instance colour with glass, wheels, heads, stripes, windows.
-
-    k: (P,) box indices; local: (P, 3) box-frame hit points; normal: (P, 3) world normals.
-    """
-    colour = solids.colour[k].copy()
+def _box_colours(solids: Solids, k: np.ndarray, local: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 3) colours of P box hits and (P,) bool lamps (k: (P,) box indices; local: (P, 3) box-frame
+    hit points; normal: (P, 3) world normals): agents painted by :func:`ego3rt.synth.paint.paint_agents`,
+    buildings with windows."""
+    colour = solids.colour[k]
     style = solids.style[k]
     half = solids.boxes.half[k].astype(np.float32)
-    rel = local / np.maximum(half, 1e-6)  # p 3 in [-1, 1]
-    side = np.abs(normal[:, 2]) < 0.5
-
-    def paint(mask: np.ndarray, rgb: tuple[float, float, float]) -> None:
-        colour[mask] = rgb
-
-    vehicle = (style == VEHICLE) & side
-    paint(vehicle & (rel[:, 2] > 0.25) & (rel[:, 2] < 0.8), (0.12, 0.15, 0.19))  # glass
-    paint(vehicle & (rel[:, 2] < -0.55) & (np.abs(np.abs(rel[:, 0]) - 0.6) < 0.2), (0.05, 0.05, 0.05))  # wheels
-    paint(((style == PEDESTRIAN) | (style == RIDER)) & (rel[:, 2] > 0.75), (0.80, 0.62, 0.50))  # heads
-    paint((style == PEDESTRIAN) & (rel[:, 2] < -0.1), (0.15, 0.15, 0.18))  # legs
-    paint(((style == CYCLE) | (style == RIDER)) & (rel[:, 2] < -0.3), (0.08, 0.08, 0.08))  # wheels
-    paint((style == CONE) & (np.abs(rel[:, 2] - 0.2) < 0.15), (0.95, 0.95, 0.95))  # reflective band
-    paint((style == BARRIER) & (np.floor(rel[:, 1] * 3) % 2 == 0), (0.90, 0.10, 0.08))  # stripes
-    building = (style == BUILDING) & side
-    if building.any():
-        facade = np.where(np.abs(normal[:, 0]) > 0.5, local[:, 1], local[:, 0])
-        z = local[:, 2] + half[:, 2]
-        paint(building & (z > 2.0) & (facade % 3.2 > 1.0) & (facade % 3.2 < 2.4) & (z % 3.4 > 1.1) & (z % 3.4 < 2.5),
-              (0.20, 0.26, 0.32))
-    return colour
+    building = style == BUILDING
+    out = np.empty_like(colour)
+    lamps = np.zeros(len(k), dtype=bool)
+    agent = ~building
+    rel = local[agent] / np.maximum(half[agent], 1e-6)  # p 3 in [-1, 1]
+    out[agent], lamps[agent] = paint_agents(colour[agent], style[agent], solids.state[k[agent]], rel)
+    out[building] = paint_buildings(colour[building], local[building], half[building], normal[building])
+    return out, lamps
 
 
 def shade(solids: Solids, origin: np.ndarray, dirs: np.ndarray, hits: Hits) -> np.ndarray:
@@ -130,7 +121,9 @@ def shade(solids: Solids, origin: np.ndarray, dirs: np.ndarray, hits: Hits) -> n
     if box.any():
         normal = hits.normal[box]
         light = 0.45 + 0.55 * np.clip(normal @ solids.sun.astype(np.float32), 0.0, 1.0)
-        rgb[box] = _box_colours(solids, hits.index[box], hits.local[box], normal) * light[:, None]
+        colour, lamps = _box_colours(solids, hits.index[box], hits.local[box], normal)
+        light[lamps] = 1.0  # lamps shine whatever the sun does
+        rgb[box] = colour * light[:, None]
     hit = ground | box
     haze = (1.0 - np.exp(-hits.t[hit] / 400.0)).astype(np.float32)[:, None]
     rgb[hit] = rgb[hit] * (1 - haze) + sky[hit] * haze

@@ -98,6 +98,24 @@ class Town:
     def segment_rect(self, seg: Segment) -> Rect:
         return self.roads[seg.road].rect_between(seg.s0, seg.s1)
 
+    def traffic_heading(self, xy: np.ndarray) -> np.ndarray:
+        """(...,) yaw of right-hand traffic on the side of the nearest road that points xy (..., 2) lie on.
+
+        Agents next to a kerb mostly face this way (parked cycles, pedestrians keeping right), as
+        lane traffic does; ``tests/test_synth_scenes.py`` measures it over a world's annotations.
+        """
+        xy = np.asarray(xy, dtype=np.float64)
+        best = np.full(xy.shape[:-1], np.inf)
+        heading = np.zeros(xy.shape[:-1])
+        for road in self.roads:
+            along, across = (xy[..., 0], xy[..., 1] - road.centre) if road.axis == 0 else (xy[..., 1], xy[..., 0] - road.centre)
+            inside = (along >= road.start) & (along <= road.end)
+            closer = inside & (np.abs(across) < best)
+            direction = np.where(np.sign(road.lane_offset(1, 0)) == np.sign(across), 1, -1)
+            heading = np.where(closer, np.where(direction > 0, road.heading(1), road.heading(-1)), heading)
+            best = np.where(closer, np.abs(across), best)
+        return heading
+
 
 def _positions(rng: np.random.Generator, count: int, lanes: list[int], start: float) -> list[float]:
     """Centre lines of ``count`` parallel roads separated by blocks of 55..85 m (kerb to kerb)."""

@@ -24,6 +24,24 @@ from ego3rt.synth.town import CROSSING_WIDTH, WALKWAY_WIDTH, Road, Segment, Town
 KEY_FRAME_PERIOD = 0.5  # s (2 Hz)
 NEAR = 75.0  # m: agents that never come this close to the ego are not spawned
 PARKED_YAW_SD = math.radians(2.5)  # parked vehicles are not quite aligned with the kerb or slot
+# Headings follow the habits of right-hand traffic, with exceptions: most agents face the way the
+# traffic on their side of the road goes (lane traffic always; parked cycles, pedestrians walking on
+# a walkway and workers mostly); cars park nose-in; standing pedestrians mostly face the road.
+REVERSED = 0.2  # share of parked vehicles and cycles (reverse-parked) and of construction vehicles facing backwards
+AGAINST = 0.2  # share of walkers and cyclists on walkways, and of workers, not keeping right
+FACING_ROAD = 0.6  # share of standing pedestrians facing the road
+
+
+def _turned(rng: np.random.Generator, yaw: float, p: float) -> float:
+    """yaw, or yaw + pi with probability p."""
+    return yaw + (math.pi if rng.random() < p else 0.0)
+
+
+def _standing_yaw(rng: np.random.Generator, traffic_heading: float) -> float:
+    """Facing the road (to the left of the traffic on this side) with FACING_ROAD, else any way."""
+    if rng.random() < FACING_ROAD:
+        return traffic_heading + math.pi / 2 + float(rng.normal(0.0, 0.3))
+    return float(rng.uniform(-math.pi, math.pi))
 
 
 @dataclass(frozen=True)
@@ -49,7 +67,7 @@ def _works(out: AgentList, road: Road, seg: Segment, centre: float, direction: i
     inner = centre_line - kerbward * 1.3  # the barrier line, clear of the traffic in the next lane
     cv = out.size("construction_vehicle")
     out.add("construction_vehicle", road.point(s0 + length / 2, centre_line + kerbward * 0.8),  # half on the kerb
-            heading + (math.pi if rng.random() < 0.5 else 0.0), 0.0, "vehicle.parked" if rng.random() < 0.7 else "vehicle.stopped", cv)
+            _turned(rng, heading, REVERSED), 0.0, "vehicle.parked" if rng.random() < 0.7 else "vehicle.stopped", cv)
     for s in np.arange(s0 + 1.6, s0 + length - 1.0, 3.1):  # barriers face across the road: their w runs along it
         out.add("barrier", road.point(s, inner), heading + math.pi / 2, 0.0, "")
     for k, s in enumerate(np.linspace(s0 - 6.0, s0 - 0.5, 4)):  # a taper of cones before and after
@@ -60,22 +78,24 @@ def _works(out: AgentList, road: Road, seg: Segment, centre: float, direction: i
         speed = float(rng.choice([0.0, 0.0, 0.7]))
         s = s0 + float(rng.uniform(1.5, 3.5)) if end == 0 else s0 + length - float(rng.uniform(1.5, 3.5))
         out.add("pedestrian", road.point(s, centre_line + float(rng.uniform(-0.5, 0.8)) * kerbward),
-                heading + float(rng.choice([0.0, math.pi])), speed, moving_attribute("pedestrian", speed, False))
+                _turned(rng, heading, AGAINST), speed, moving_attribute("pedestrian", speed, False))
 
 
-def _walkway_people(out: AgentList, rect: tuple[float, float, float, float], count: int) -> None:
+def _walkway_people(out: AgentList, town: Town, rect: tuple[float, float, float, float], count: int) -> None:
     rng = out.rng
     x0, y0, x1, y1 = rect
     along_x = (x1 - x0) >= (y1 - y0)
     for _ in range(count):
         xy = (float(rng.uniform(x0 + 0.4, x1 - 0.4)), float(rng.uniform(y0 + 0.4, y1 - 0.4)))
-        yaw = (0.0 if along_x else math.pi / 2) + float(rng.choice([0.0, math.pi]))
+        traffic = float(town.traffic_heading(np.array(xy)))
         kind = rng.random()
-        if kind < 0.6:
+        if kind < 0.6:  # walking along the walkway, mostly keeping right
+            yaw = (0.0 if along_x else math.pi / 2)
+            yaw += 0.0 if math.cos(yaw - traffic) > 0 else math.pi
             speed = float(rng.uniform(0.8, 1.6))
-            out.add("pedestrian", xy, yaw, speed, "pedestrian.moving")
+            out.add("pedestrian", xy, _turned(rng, yaw, AGAINST), speed, "pedestrian.moving")
         elif kind < 0.88:
-            out.add("pedestrian", xy, float(rng.uniform(-math.pi, math.pi)), 0.0, "pedestrian.standing")
+            out.add("pedestrian", xy, _standing_yaw(rng, traffic), 0.0, "pedestrian.standing")
         else:
             out.add("pedestrian", xy, float(rng.uniform(-math.pi, math.pi)), 0.0, "pedestrian.sitting_lying_down",
                     out.size("pedestrian", h=1.05))
@@ -85,7 +105,7 @@ def _parked_cycle(out: AgentList, road: Road, s: float, direction: int, name: st
     """A bicycle or motorcycle without rider on the walkway by the kerb of ``direction``'s side."""
     off = road.lane_offset(direction, road.lanes - 1)
     across = np.sign(off) * (road.half_width + WALKWAY_WIDTH - 0.7)  # by the building side, clear of the riders
-    out.add(name, road.point(s, across), road.heading(direction) + float(out.rng.choice([0.0, math.pi])), 0.0,
+    out.add(name, road.point(s, across), _turned(out.rng, road.heading(direction), REVERSED), 0.0,
             "cycle.without_rider", out.size(name, h=1.1 if name == "bicycle" else 1.3))
 
 
@@ -199,7 +219,7 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
     # A cyclist riding on the walkway, parked cycles by the kerb, people on both walkways.
     side = int(rng.choice([1, -1]))
     across = np.sign(road.lane_offset(side, 1)) * (road.half_width + 0.6)
-    ride = int(rng.choice([1, -1]))
+    ride = side if rng.random() >= AGAINST else -side  # mostly keeping right
     out.add("bicycle", road.point(s_mid - ride * float(rng.uniform(0, 10)), across), road.heading(ride), float(rng.uniform(3.0, 4.5)),
             "cycle.with_rider", out.size("bicycle", h=1.7))
     for side in (1, -1):
@@ -210,7 +230,8 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
         for _ in range(2):
             xy = road.point(s_mid + float(rng.uniform(-15, 15)), across + float(rng.uniform(-1, 1)))
             speed_p = float(rng.choice([0.0, 1.2]))
-            out.add("pedestrian", xy, road.heading(int(rng.choice([1, -1]))), speed_p, moving_attribute("pedestrian", speed_p, False))
+            yaw = _turned(rng, road.heading(side), AGAINST) if speed_p > 0 else _standing_yaw(rng, road.heading(side))
+            out.add("pedestrian", xy, yaw, speed_p, moving_attribute("pedestrian", speed_p, False))
 
     for rect, axis in town.crossings:  # pedestrians on some crossings, walking across the road
         if rng.random() < 0.3 * density:
@@ -221,13 +242,13 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
                     float(rng.uniform(0.9, 1.5)), "pedestrian.moving")
     for rect in town.walkways:
         length_m = max(rect[2] - rect[0], rect[3] - rect[1])
-        _walkway_people(out, rect, int(rng.poisson(length_m / 30.0 * density)))
+        _walkway_people(out, town, rect, int(rng.poisson(length_m / 30.0 * density)))
     for x, y, yaw in town.slots:
         if rng.random() < 0.55 * density:
             name = str(rng.choice(["car"] * 10 + ["truck", "trailer"]))
             lwh = out.size(name)
             if name != "trailer" and lwh[0] < 5.4:
-                out.add(name, (x, y), yaw + float(rng.choice([0.0, math.pi]) + rng.normal(0.0, PARKED_YAW_SD)), 0.0,
+                out.add(name, (x, y), _turned(rng, yaw, REVERSED) + float(rng.normal(0.0, PARKED_YAW_SD)), 0.0,
                         "vehicle.parked", lwh)
     for si, other in enumerate(town.segments):
         other_road = town.roads[other.road]

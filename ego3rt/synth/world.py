@@ -20,7 +20,9 @@ from ego3rt.synth.config import SynthConfig
 from ego3rt.synth.ground import Ground, build_ground
 from ego3rt.synth.raycast import Boxes
 from ego3rt.synth.shadows import building_shadow_raster, shadow_polygons
-from ego3rt.synth.render import BARRIER, BUILDING, CONE, CYCLE, PEDESTRIAN, RIDER, VEHICLE, Solids
+from ego3rt.synth.paint import (BARRIER, BRAKING, BUILDING, CAR, CONE, CONSTRUCTION, CYCLE, DRIVING, OFF, PARKED,
+                                PEDESTRIAN, RIDER, TRAILER, TRUCK, BUS)
+from ego3rt.synth.render import Solids
 from ego3rt.synth.town import Town, build_town
 from ego3rt.synth.traffic import KEY_FRAME_PERIOD, SceneSpec, build_scene
 from ego3rt.classes import ATTRIBUTE_INDEX, DETECTION_CLASSES
@@ -54,17 +56,25 @@ def calibration_matrix(cal: SensorCalibration) -> np.ndarray:
 _CALIBRATIONS: dict[tuple, np.ndarray] = {}
 
 
-def _styles(agents: Agents) -> np.ndarray:
-    names = agents.class_names()
+STYLE_OF_CLASS = {"car": CAR, "truck": TRUCK, "bus": BUS, "trailer": TRAILER, "construction_vehicle": CONSTRUCTION,
+                  "pedestrian": PEDESTRIAN, "traffic_cone": CONE, "barrier": BARRIER}
+# light state of an attribute: tail lights dim when parked, on when moving, braking when stopped
+STATE_OF_ATTRIBUTE = {"vehicle.moving": DRIVING, "vehicle.stopped": BRAKING, "vehicle.parked": PARKED,
+                      "cycle.with_rider": DRIVING, "cycle.without_rider": PARKED}
+
+
+def _styles(agents: Agents) -> tuple[np.ndarray, np.ndarray]:
+    """(M,) surface styles and (M,) light states of the agents (ego3rt.synth.paint)."""
     with_rider = ATTRIBUTE_INDEX["cycle.with_rider"]
-    by_name = {"pedestrian": PEDESTRIAN, "traffic_cone": CONE, "barrier": BARRIER}
-    out = []
-    for name, attr in zip(names, agents.attribute):
+    names = {i: name for name, i in ATTRIBUTE_INDEX.items()}
+    styles, states = [], []
+    for name, attr in zip(agents.class_names(), agents.attribute):
         if name in ("bicycle", "motorcycle"):
-            out.append(RIDER if attr == with_rider else CYCLE)
+            styles.append(RIDER if attr == with_rider else CYCLE)
         else:
-            out.append(by_name.get(name, VEHICLE))
-    return np.array(out, dtype=np.int64)
+            styles.append(STYLE_OF_CLASS[name])
+        states.append(STATE_OF_ATTRIBUTE.get(names.get(int(attr), ""), OFF))
+    return np.array(styles, dtype=np.int64), np.array(states, dtype=np.int64)
 
 
 @dataclass
@@ -133,10 +143,12 @@ class SynthWorld:
         all_boxes = Boxes.from_boxes(boxes)
         sun = self.sun(scene)
         agents = Boxes(all_boxes.centre[: len(spec.agents)], all_boxes.half[: len(spec.agents)], all_boxes.rotation[: len(spec.agents)])
+        styles, states = _styles(spec.agents)
         return Solids(
             boxes=all_boxes,
             colour=np.concatenate([spec.agents.colour, self.building_colours]).astype(np.float32),
-            style=np.concatenate([_styles(spec.agents), np.full(len(b), BUILDING)]),
+            style=np.concatenate([styles, np.full(len(b), BUILDING)]),
+            state=np.concatenate([states, np.full(len(b), OFF)]),
             num_agents=len(spec.agents),
             ground=self.ground,
             sun=sun,
