@@ -280,7 +280,9 @@ def test_loader_batches_every_sample_once_with_workers(world: Path) -> None:
     train = build_loader(cfg, "hm_train", train=True, batch_size=1, workers=0, seed=3)
     again = build_loader(cfg, "hm_train", train=True, batch_size=1, workers=0, seed=3)
     assert [b.sample_tokens for b in train] == [b.sample_tokens for b in again]
-    assert not hasattr(train.sampler.sampler, "set_epoch")  # no distributed group here: a RandomSampler
+    from ego3rt.data.loader import EpochShuffle
+
+    assert isinstance(train.sampler.sampler, EpochShuffle)  # no distributed group here: shuffled per (seed, epoch)
 
 
 def test_root_without_maps_gives_no_map_targets(tmp_path: Path) -> None:

@@ -1,4 +1,10 @@
-"""``build_loader``: a DataLoader over NuScenesDataset with workers, pinned memory, seeded augmentation, DDP."""
+"""``build_loader``: a DataLoader over NuScenesDataset with workers, pinned memory, seeded augmentation, DDP.
+
+Everything random about a training epoch (the order, each draw's augmentation seed) is a
+function of (seed, rank, epoch) alone, drawn in the main process: never of the DataLoader's
+generator, whose state differs between a fresh iterator and a reused persistent one, nor of
+the worker that loads a sample. So 0, 1 or 2 workers, and a resumed run, see the same batches.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +13,11 @@ import random
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Sampler, SequentialSampler
+from torch.utils.data import DataLoader, DistributedSampler, Sampler, SequentialSampler
 
 from ego3rt.data.batch import collate
 from ego3rt.data.dataset import NuScenesDataset
+from ego3rt.data.worker_errors import ReportingLoader, WorkerSafe, collate_or_failure
 from ego3rt.errors import UserError
 
 
@@ -19,6 +26,29 @@ def seed_worker(worker_id: int) -> None:
     seed = torch.initial_seed() % 2**32
     random.seed(seed)
     np.random.seed(seed)
+
+
+class EpochShuffle(Sampler):
+    """A random permutation of ``range(size)`` per epoch, drawn from its own generator seeded with (seed, rank, epoch).
+
+    Unlike ``RandomSampler(generator=...)`` it does not depend on what else drew from a shared
+    generator before (a new DataLoader iterator draws a worker seed from it, a reused persistent
+    one does not), so a resumed process shuffles epoch k exactly as the uninterrupted one did.
+    """
+
+    def __init__(self, size: int, seed: int, rank: int = 0) -> None:
+        self.size, self.seed, self.rank, self.epoch = size, seed, rank, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __iter__(self):
+        words = np.random.SeedSequence([self.seed % 2**32, self.rank, self.epoch, 0x5EED]).generate_state(2, np.uint32)
+        generator = torch.Generator().manual_seed(int(words[0]) << 32 | int(words[1]))
+        return iter(torch.randperm(self.size, generator=generator).tolist())
 
 
 class AugmentationSeeds(Sampler):
@@ -54,9 +84,12 @@ def build_loader(cfg, split: str, train: bool, batch_size: int, workers: int = 0
     torch.distributed group (or ``distributed=True``, which requires one) a DistributedSampler
     splits the data over ranks; call ``loader.sampler.set_epoch(epoch)`` every epoch (a no-op
     helper ``set_epoch`` is not needed for the other samplers: check ``hasattr``). Training
-    loaders draw every sample's augmentation seed in the main process (:class:`AugmentationSeeds`,
-    which also has ``set_epoch``); workers are seeded from ``seed`` (and the rank). So a run is
-    reproducible, whatever the number of workers.
+    loaders shuffle with :class:`EpochShuffle` and draw every sample's augmentation seed in the
+    main process (:class:`AugmentationSeeds`, which also has ``set_epoch``); workers are seeded
+    from ``seed`` (and the rank). So a run is reproducible, whatever the number of workers, and
+    a fresh loader set to epoch k gives what a persistent one gives in its k-th epoch. A
+    UserError in a worker is raised in the main process as the same one line
+    (:mod:`ego3rt.data.worker_errors`).
     """
     if batch_size <= 0:
         raise UserError(f"batch_size: expected a positive integer, got {batch_size}")
@@ -71,17 +104,17 @@ def build_loader(cfg, split: str, train: bool, batch_size: int, workers: int = 0
     if ddp:
         sampler = DistributedSampler(dataset, shuffle=train, seed=seed, drop_last=train)
     elif train:
-        sampler = RandomSampler(dataset, generator=generator)
+        sampler = EpochShuffle(len(dataset), seed, rank)
     else:
         sampler = SequentialSampler(dataset)
     if train:
         sampler = AugmentationSeeds(sampler, seed, rank)
-    return DataLoader(
-        dataset,
+    return ReportingLoader(  # a worker's UserError arrives as one line, as without workers
+        WorkerSafe(dataset),
         batch_size=batch_size,
         sampler=sampler,
         num_workers=workers,
-        collate_fn=collate,
+        collate_fn=collate_or_failure(collate),
         pin_memory=torch.cuda.is_available(),
         drop_last=train,
         worker_init_fn=seed_worker,
