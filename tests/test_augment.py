@@ -53,7 +53,7 @@ def scene(seed: int) -> torch.Tensor:
 
 
 def test_features_and_boxes_stay_on_the_same_cells():
-    cfg = AugmentConfig(rotate_prob=1.0, scale_prob=1.0)  # flips at 0.5 each
+    cfg = AugmentConfig(scheme="independent", rotate_prob=1.0, scale_prob=1.0)  # flips at 0.5 each
     scenes = [scene(s) for s in range(8)]
     features = torch.stack([paint(b, GRID) for b in scenes])[:, None].float()  # b 1 h w
     aug = BevAugmentation.draw(len(scenes), cfg, torch.Generator().manual_seed(7))
@@ -90,7 +90,7 @@ def test_map_targets_follow_the_features():
     grid = BevGrid.square(20.0, 0.4)
     boxes = scene(3)
     maps = paint(boxes, grid)[None, None].expand(2, 5, -1, -1).float()
-    aug = BevAugmentation.draw(2, AugmentConfig(rotate_prob=1.0, scale_prob=1.0), torch.Generator().manual_seed(1))
+    aug = BevAugmentation.draw(2, AugmentConfig(scheme="independent", rotate_prob=1.0, scale_prob=1.0), torch.Generator().manual_seed(1))
     out, valid = aug.maps(maps, grid)
     assert set(out.unique().tolist()) <= {0.0, 1.0} and valid.shape == (2, 1) + grid.shape
     for b, moved in enumerate(aug.boxes([boxes, boxes])):
@@ -132,5 +132,42 @@ def test_draws_are_seeded_bounded_and_switchable():
     assert angle.max() <= math.radians(22.5) + 1e-6
     identity = torch.eye(3).expand(5, 3, 3)
     assert torch.equal(draw_bev_from_aug(5, AugmentConfig(enabled=False)), identity)
-    zero = AugmentConfig(rotate_prob=0.0, scale_prob=0.0, flip_x_prob=0.0, flip_y_prob=0.0)
+    zero = AugmentConfig(scheme="independent", rotate_prob=0.0, scale_prob=0.0, flip_x_prob=0.0, flip_y_prob=0.0)
     assert torch.equal(draw_bev_from_aug(5, zero), identity)
+
+
+def test_draws_follow_the_authors_scheme_and_the_independent_one():
+    """Over many draws: authors - rotation and scale together half the time, one mirror (x or y,
+    never both) half the time; independent - each of the four by its own probability."""
+    from ego3rt.train.augment import draw_decisions
+
+    n = 40_000
+    rotate, scale, fx, fy, _ = draw_decisions(n, AugmentConfig(), torch.Generator().manual_seed(0))
+    assert torch.equal(rotate, scale)
+    fractions = {"neither": (~fx & ~fy).float().mean(), "x only": (fx & ~fy).float().mean(),
+                 "y only": (~fx & fy).float().mean(), "both": (fx & fy).float().mean(), "rotate+scale": rotate.float().mean()}
+    expected = {"neither": 0.5, "x only": 0.25, "y only": 0.25, "both": 0.0, "rotate+scale": 0.5}
+    for key, value in expected.items():
+        assert abs(float(fractions[key]) - value) < 0.01, (key, fractions)
+    # the matrices agree: exactly the mirrored samples have det < 0, and scales are 1 without rotation
+    bev_from_aug = draw_bev_from_aug(n, AugmentConfig(), torch.Generator().manual_seed(0)).double()
+    det = torch.linalg.det(bev_from_aug[:, :2, :2])
+    assert torch.equal(det < 0, fx | fy)
+    assert torch.allclose(det.abs()[~rotate], torch.ones(int((~rotate).sum()), dtype=torch.float64))
+
+    rotate, scale, fx, fy, _ = draw_decisions(n, AugmentConfig(scheme="independent", flip_x_prob=0.5, flip_y_prob=0.5),
+                                              torch.Generator().manual_seed(1))
+    assert abs(float((fx & fy).float().mean()) - 0.25) < 0.01  # a quarter turned by 180 degrees
+    assert abs(float((rotate & scale).float().mean()) - 0.25) < 0.01
+    never = draw_decisions(8, AugmentConfig(enabled=False))
+    assert not any(t.any() for t in never[:4])
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("flip_prob", 1.5, r"train.augment.flip_prob: expected a probability in \[0, 1\], got 1.5"),
+    ("scale_range", (1.1, 0.9), r"train.augment.scale_range: expected 0 < low <= high, got \[1.1, 0.9\]"),
+    ("max_rotation_deg", -5.0, "train.augment.max_rotation_deg: expected 0..180, got -5.0"),
+])
+def test_inconsistent_settings_name_the_key(key, value, message):
+    with pytest.raises(ValueError, match=message):
+        AugmentConfig(**{key: value})

@@ -1,8 +1,10 @@
 """3D (BEV) feature augmentation: one random similarity per sample, applied to features, boxes and maps alike.
 
-Per sample, independently (each with its probability): a rotation by theta ~ U(-22.5, 22.5) deg,
-a scale s ~ U(0.95, 1.05), a mirror x -> -x and a mirror y -> -y. In homogeneous 2D metric
-coordinates of the BEV plane::
+Per sample a rotation by theta ~ U(-22.5, 22.5) deg, a scale s ~ U(0.95, 1.05), a mirror x -> -x
+and a mirror y -> -y, each applied or not as ``AugmentConfig.scheme`` draws it: "authors" (default,
+the released configuration) applies rotation + scale together with p 0.5 and, with p 0.5, exactly
+one mirror (x or y); "independent" draws the four by their own probabilities. In homogeneous 2D
+metric coordinates of the BEV plane::
 
     aug_from_bev = Flip @ (s * Rot(theta))          p_aug = aug_from_bev @ p_bev
     bev_from_aug = inv(aug_from_bev)                (what ``warp_bev`` takes)
@@ -42,14 +44,26 @@ def aug_from_bev_matrix(theta: Tensor, scale: Tensor, flip_x: Tensor, flip_y: Te
 
 def draw_bev_from_aug(batch_size: int, cfg: AugmentConfig, generator: torch.Generator | None = None) -> Tensor:
     """Random bev_from_aug (B, 3, 3) on the CPU (identity where nothing was drawn or when disabled)."""
+    rotate, scale_on, flip_x, flip_y, u = draw_decisions(batch_size, cfg, generator)
+    theta = torch.where(rotate, (2 * u[:, 4] - 1) * math.radians(cfg.max_rotation_deg), 0.0)
+    low, high = cfg.scale_range
+    scale = torch.where(scale_on, low + u[:, 5] * (high - low), 1.0)
+    return torch.linalg.inv(aug_from_bev_matrix(theta, scale, flip_x, flip_y)).float()
+
+
+def draw_decisions(batch_size: int, cfg: AugmentConfig, generator: torch.Generator | None = None) -> tuple[Tensor, ...]:
+    """Which transforms apply to each sample: rotate, scale, flip_x, flip_y (B,) bool, and the
+    uniforms u (B, 6) they came from (u[:, 4] and u[:, 5] draw the angle and the scale)."""
     u = torch.rand(batch_size, 6, generator=generator, dtype=torch.float64)  # b 6, one row per sample
     if not cfg.enabled:
-        u = torch.ones_like(u)  # every "apply" test below fails
-    theta = torch.where(u[:, 0] < cfg.rotate_prob, (2 * u[:, 1] - 1) * math.radians(cfg.max_rotation_deg), 0.0)
-    low, high = cfg.scale_range
-    scale = torch.where(u[:, 2] < cfg.scale_prob, low + u[:, 3] * (high - low), 1.0)
-    aug_from_bev = aug_from_bev_matrix(theta, scale, u[:, 4] < cfg.flip_x_prob, u[:, 5] < cfg.flip_y_prob)
-    return torch.linalg.inv(aug_from_bev).float()
+        never = torch.zeros(batch_size, dtype=torch.bool)
+        return never, never, never, never, u
+    if cfg.scheme == "authors":
+        rotate = scale = u[:, 0] < cfg.rotate_scale_prob
+        flip = u[:, 1] < cfg.flip_prob
+        along_x = u[:, 2] < 0.5
+        return rotate, scale, flip & along_x, flip & ~along_x, u
+    return u[:, 0] < cfg.rotate_prob, u[:, 1] < cfg.scale_prob, u[:, 2] < cfg.flip_x_prob, u[:, 3] < cfg.flip_y_prob, u
 
 
 def augment_boxes(boxes: Tensor, aug_from_bev: Tensor, scale_height: bool = False) -> Tensor:

@@ -68,21 +68,38 @@ class DecodeConfig:
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    """Random rotation, scale and flips of the BEV features (training only), each drawn independently."""
+    """Random rotation, scale and mirrors of the BEV features (training only), two ways to draw them.
+
+    scheme "authors" (the released configuration): with ``rotate_scale_prob`` a rotation and a
+    scale together; independently, with ``flip_prob`` one mirror, x or y with equal chance (never
+    both, so no sample is turned by 180 degrees): P(none) = 1 - p, P(x only) = P(y only) = p / 2.
+    scheme "independent": the rotation, the scale and each mirror by its own probability
+    (``rotate_prob``, ``scale_prob``, ``flip_x_prob``, ``flip_y_prob``); with all four at 0.5,
+    a quarter of the samples are mirrored in both x and y, i.e. turned by 180 degrees.
+    """
 
     enabled: bool = True
-    rotate_prob: float = 0.5
+    scheme: Literal["authors", "independent"] = "authors"
     max_rotation_deg: float = 22.5  # uniform in [-max, +max]
-    scale_prob: float = 0.5
     scale_range: tuple[float, float] = (0.95, 1.05)  # uniform; applied to features AND boxes alike
-    flip_x_prob: float = 0.5  # x -> -x (front/back mirror)
-    flip_y_prob: float = 0.5  # y -> -y (left/right mirror)
+    # scheme "authors"
+    rotate_scale_prob: float = 0.5
+    flip_prob: float = 0.5  # one mirror: x -> -x (front/back) or y -> -y (left/right), each half the time
+    # scheme "independent"
+    rotate_prob: float = 0.5
+    scale_prob: float = 0.5
+    flip_x_prob: float = 0.5
+    flip_y_prob: float = 0.5
     # ours: z and h keep their values (the warp scales the BEV plane only); True scales them too
     scale_height: bool = False
 
     def __post_init__(self) -> None:
-        probs = (self.rotate_prob, self.scale_prob, self.flip_x_prob, self.flip_y_prob)
-        if any(not 0 <= p <= 1 for p in probs):
-            raise ValueError(f"AugmentConfig: probabilities must lie in [0, 1], got {probs}")
+        for name in ("rotate_scale_prob", "flip_prob", "rotate_prob", "scale_prob", "flip_x_prob", "flip_y_prob"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"train.augment.{name}: expected a probability in [0, 1], got {getattr(self, name)}")
+        if self.scheme not in ("authors", "independent"):
+            raise ValueError(f"train.augment.scheme: expected 'authors' or 'independent', got {self.scheme!r}")
+        if not 0 <= self.max_rotation_deg <= 180:
+            raise ValueError(f"train.augment.max_rotation_deg: expected 0..180, got {self.max_rotation_deg}")
         if not 0 < self.scale_range[0] <= self.scale_range[1]:
-            raise ValueError(f"AugmentConfig.scale_range: expected 0 < low <= high, got {self.scale_range}")
+            raise ValueError(f"train.augment.scale_range: expected 0 < low <= high, got {list(self.scale_range)}")
