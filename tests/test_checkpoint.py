@@ -45,18 +45,25 @@ def test_pruning_keeps_best_and_recent(tmp_path: Path) -> None:
 
 
 def test_crash_mid_save_leaves_previous_loadable(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+
     _save(tmp_path, 1, 1.0)
+    real_write = ckpt._fsync_write
 
-    def crash(obj, path, *args, **kwargs):
-        Path(path).write_bytes(b"half a fi")
-        raise OSError("disk full")
+    def disk_full(path, data):
+        if Path(path).name == ckpt.STATE:
+            Path(path).write_bytes(data[: len(data) // 2])
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_write(path, data)
 
-    monkeypatch.setattr(ckpt.torch, "save", crash)
-    with pytest.raises(OSError):
+    monkeypatch.setattr(ckpt, "_fsync_write", disk_full)
+    with pytest.raises(UserError, match=r"step_00000002: cannot save the checkpoint \(No space left on device\)"):
         _save(tmp_path, 2, 2.0)
     monkeypatch.undo()
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["step_00000001"]  # no debris
     _, state = ckpt.load_checkpoint(tmp_path / "last")
     assert state["step"] == 1 and torch.equal(state["model"]["w"], torch.full((2, 3), 1.0))
+    (tmp_path / "checkpoints" / ".tmp-step_00000002-123").mkdir()  # left by a process killed mid-save
     _save(tmp_path, 2, 2.0)  # the next save cleans the debris
     assert not list((tmp_path / "checkpoints").glob(".tmp-*"))
 
@@ -80,11 +87,26 @@ class _Boom:
         return (os.system, ("echo pwned > /dev/null",))
 
 
+def _forge(folder: Path, name: str, data: bytes) -> None:
+    """Replace a tensor file and its checksum in the marker, as someone handing out a crafted checkpoint would."""
+    import hashlib
+
+    (folder / name).write_bytes(data)
+    marker = json.loads((folder / ckpt.MARKER).read_text())
+    marker["files"][name] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+    (folder / ckpt.MARKER).write_text(json.dumps(marker))
+
+
 def test_pickled_code_in_state_is_not_executed(tmp_path: Path) -> None:
+    import io
+
     folder = _save(tmp_path, 1, 0.0)
-    torch.save({"evil": _Boom()}, folder / ckpt.STATE)
-    with pytest.raises(UserError, match="unreadable training state"):
+    buffer = io.BytesIO()
+    torch.save({"evil": _Boom()}, buffer)
+    _forge(folder, ckpt.STATE, buffer.getvalue())
+    with pytest.raises(UserError, match="unreadable training state") as info:
         ckpt.load_checkpoint(folder)
+    assert "weights_only" not in str(info.value) and "\n" not in str(info.value)  # no advice to run the payload
     _, state = ckpt.load_checkpoint(folder, with_train_state=False)  # the weights alone still load
     assert "w" in state["model"]
 

@@ -145,17 +145,37 @@ class ResultsWriter:
         return write_json(path, self.as_dict())
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def write_json(path: str | Path, data: Any, indent: int | None = None) -> Path:
-    """Write JSON atomically: a crash mid-write leaves any previous file intact."""
+    """Write JSON atomically: a crash mid-write leaves any previous file intact.
+
+    The file gets the mode of any new file (0666 less the umask), not the temporary file's 0600.
+    UserError naming the path and the cause when the folder cannot be written (the temporary
+    file is removed).
+    """
+    from ego3rt.errors import UserError
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "w") as f:
             json.dump(data, f, allow_nan=False, indent=indent)
         os.replace(tmp, path)
+    except OSError as error:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        raise UserError(f"{path}: cannot write ({error.strerror or error})") from None
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
         raise
     return path
 
