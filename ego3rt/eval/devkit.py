@@ -67,29 +67,32 @@ def available_splits(nusc) -> list[str]:
     return names
 
 
-def split_scene_names(nusc, split: str) -> list[str]:
-    """The scene names of ``split``: the devkit's lists for built-in names, else ``splits.json``."""
+def split_scene_names(nusc, split: str, name: str = "--split") -> list[str]:
+    """The scene names of ``split``: the devkit's lists for built-in names, else ``splits.json``.
+
+    ``name``: what the user called the split (an argument or a config key), for the messages.
+    """
     from nuscenes.utils.splits import create_splits_scenes, is_predefined_split
 
     if is_predefined_split(split):
         suffix = _SPLIT_SUFFIX.get(split)
         if suffix and not nusc.version.endswith(suffix):
-            raise UserError(f"--split {split}: needs a version ending in '{suffix}', the data is {nusc.version}")
+            raise UserError(f"{name} {split}: needs a version ending in '{suffix}', the data is {nusc.version}")
         return list(create_splits_scenes()[split])
     path = Path(nusc.dataroot) / nusc.version / "splits.json"
     splits = _read_splits_file(path) if path.is_file() else {}
     if split not in splits:
         choices = ", ".join(available_splits(nusc)) or "none"
-        raise UserError(f"--split {split}: not a split of {Path(nusc.dataroot) / nusc.version} (available: {choices})")
+        raise UserError(f"{name} {split}: not a split of {Path(nusc.dataroot) / nusc.version} (available: {choices})")
     return list(splits[split])
 
 
-def split_sample_tokens(nusc, split: str) -> list[str]:
-    """Sample tokens of ``split`` in table order; UserError if the data root holds none of them."""
-    scenes = set(split_scene_names(nusc, split))
+def split_sample_tokens(nusc, split: str, name: str = "--split") -> list[str]:
+    """Sample tokens of ``split`` in table order; UserError if the data root holds none of them (``name``: as above)."""
+    scenes = set(split_scene_names(nusc, split, name))
     tokens = [s["token"] for s in nusc.sample if nusc.get("scene", s["scene_token"])["name"] in scenes]
     if not tokens:
-        raise UserError(f"--split {split}: {Path(nusc.dataroot) / nusc.version} has no samples of this split")
+        raise UserError(f"{name} {split}: {Path(nusc.dataroot) / nusc.version} has no samples of this split")
     return tokens
 
 

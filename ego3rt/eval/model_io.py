@@ -21,18 +21,16 @@ def load_trained_model(checkpoint: str | Path, dataroot: str | None, device: tor
     """
     from ego3rt.model import build_model
     from ego3rt.train.checkpoint import load_checkpoint
+    from ego3rt.train.weights import load_weights
 
     cfg, state = load_checkpoint(checkpoint, with_train_state=False)
     if dataroot:
         cfg = replace(cfg, data=replace(cfg.data, dataroot=str(dataroot)))
-    model = build_model(cfg)
-    missing, unexpected = model.load_state_dict(state["model"], strict=False)
-    if missing or unexpected:
-        first = (missing or unexpected)[0]
-        raise UserError(
-            f"{state['path']}: weights do not match the model of its config "
-            f"({len(missing)} missing, {len(unexpected)} unexpected, e.g. {first})"
-        )
+    try:
+        model = build_model(cfg)
+    except ValueError as error:  # a config.yaml edited into one that loads but builds no model
+        raise UserError(f"{state['path'] / 'config.yaml'}: its model cannot be built ({error})") from None
+    load_weights(model, state["model"], str(state["path"]))
     model = model.to(device)
     if cfg.train.channels_last:
         model = model.to(memory_format=torch.channels_last)

@@ -120,6 +120,21 @@ def score(metrics: dict[str, float]) -> float:
     return -math.inf
 
 
+def check_evaluation(cfg: Any, info: Any) -> None:
+    """:attr:`ego3rt.train.parts.TrainParts.check_evaluation`: what the first evaluation in training needs.
+
+    The eval precision on this device, a validation split with samples, and its index (built
+    now, by rank 0 first, so bad validation data fails before the first training step).
+    """
+    from ego3rt.data.index import load_index
+    from ego3rt.precision import autocast_dtype
+
+    autocast_dtype(cfg.eval.precision, info.device, "eval.precision")
+    split_sample_tokens(open_nuscenes(cfg.data.dataroot, cfg.data.version), cfg.data.val_split, "data.val_split")
+    if info.is_main:
+        load_index(cfg, cfg.data.val_split, skip_bad=cfg.data.skip_bad)
+
+
 def evaluate_for_training(model: nn.Module, cfg: Any, info: Any, run_dir: str | Path, step: int) -> dict[str, float] | None:
     """:attr:`ego3rt.train.parts.TrainParts.evaluate`: full evaluation on ``data.val_split``.
 

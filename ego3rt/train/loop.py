@@ -6,9 +6,12 @@ device has it, ``train.precision``; convolutions channels_last, ``train.channels
 the losses averaged over ranks and checked for NaN, gradients clipped, AdamW, the schedule.
 Every ``log_every`` steps a record goes to ``RUN/log.jsonl`` and TensorBoard; every
 ``checkpoint_every`` steps and at each epoch end a checkpoint; every ``eval_every`` epochs an
-evaluation whose best result is kept as ``RUN/best``.
+evaluation of the epoch's checkpoint, saved *before* it runs (a failing evaluation loses no
+training, and ``--resume`` runs it again), whose best result is kept as ``RUN/best``. The
+evaluation settings and the validation split are checked before the first step.
 
-Resuming is exact on the CPU: the model, optimiser, schedule, sampler position and every
+Resuming is exact on the CPU, from ``RUN/last`` or, when that is missing or dangling, the
+newest checkpoint that loads: the model, optimiser, schedule, sampler position and every
 rank's RNG state come back, and the random state is reseeded at each epoch start, so
 "2k steps" and "k steps, crash, resume, k steps" give identical weights, with any number of
 loader workers: the data side draws its randomness from the seeds the training loader's
@@ -35,6 +38,8 @@ from ego3rt.train.distributed import DistInfo, barrier, cleanup, gather_to_main,
 from ego3rt.train.logging import RunLogger
 from ego3rt.train.optim import build_optimizer, build_scheduler
 from ego3rt.train.parts import TrainParts, ego3rt_parts
+from ego3rt.train.pointers import holds_a_run, resolve_checkpoint
+from ego3rt.train.weights import load_weights
 
 
 def seed_everything(seed: int) -> None:
@@ -51,7 +56,8 @@ def _epoch_seed(seed: int, epoch: int, rank: int) -> int:
 def train(cfg: Any, out_dir: Path, resume: bool = False, parts: TrainParts | None = None) -> Path:
     """Train ``cfg`` into ``out_dir``; returns the best checkpoint (or the last one if there was no evaluation).
 
-    ``resume``: continue exactly from ``out_dir/last`` (its config must match ``cfg``).
+    ``resume``: continue exactly from ``out_dir/last``, else the newest checkpoint that loads (its
+    config must match ``cfg``). Without it, ``out_dir`` must not hold a run already.
     """
     info = init_distributed(cfg.train.device)
     try:
@@ -75,7 +81,7 @@ class _Trainer:
         self.parts.freeze(model, tc.mode)
         backbone = list(self.parts.backbone_parameters(model))
         if saved is not None:
-            model.load_state_dict(saved["model"])
+            load_weights(model, saved["model"], str(saved["path"]))
         model = model.to(info.device)
         if tc.channels_last:
             model = model.to(memory_format=torch.channels_last)
@@ -83,6 +89,8 @@ class _Trainer:
         if not info.is_main:  # rank 0 first: it may build caches (the data index) the others then read
             barrier(info)
         self.loader = self.parts.build_loader(self.cfg, self.cfg.data.train_split, True, tc.batch_size, tc.workers, info.enabled)
+        if self._evaluates() and self.parts.check_evaluation is not None:  # a bad eval setting fails before step 1
+            self.parts.check_evaluation(self.cfg, info)
         if info.is_main:
             barrier(info)
         self.micro_per_epoch = len(self.loader)
@@ -103,18 +111,23 @@ class _Trainer:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
             self.step, self.epoch, self.best_score = state["step"], state["epoch"], state["best_score"]
+            if saved["best_score"] is not None:  # evaluated after this checkpoint's training state was written
+                self.best_score = saved["best_score"]
             self.resume_rng = state["rng"][info.rank]
 
+    def _evaluates(self) -> bool:
+        return self.parts.evaluate is not None and self.tc.eval_every > 0
+
     def _saved_state(self, resume: bool) -> dict | None:
-        last = self.run_dir / "last"
+        if self.run_dir.exists() and not self.run_dir.is_dir():
+            raise UserError(f"--out {self.run_dir}: exists and is not a directory")
         if not resume:
-            if last.exists():
-                raise UserError(f"{self.run_dir}: already holds a run (checkpoints/, last); "
+            held = holds_a_run(self.run_dir) if self.run_dir.is_dir() else []
+            if held:
+                raise UserError(f"{self.run_dir}: already holds a run ({', '.join(held)}); "
                                 f"pass --resume to continue it or choose another output directory")
             return None
-        if not last.exists():
-            raise UserError(f"{self.run_dir}: nothing to resume (no 'last' checkpoint)")
-        stored_cfg, saved = ckpt.load_checkpoint(last, prefer="last")
+        stored_cfg, saved = ckpt.load_for_resume(self.run_dir)
         ckpt.check_config_matches(self.cfg, stored_cfg, saved["path"])
         return saved
 
@@ -128,13 +141,14 @@ class _Trainer:
         bar = tqdm(total=self.total_steps, initial=self.step, disable=not (info.is_main and self.tc.progress),
                    desc="train", unit="step", dynamic_ncols=True)
         try:
+            if saved is not None and saved["evaluation"] == "pending" and self._evaluates():
+                self._evaluate(self.epoch - 1)  # saved, then stopped during (or before) its evaluation
             while self.step < self.total_steps:
                 self._run_epoch(bar)
         finally:
             bar.close()
             self.logger.close()
-        best = self.run_dir / "best"
-        return (best if best.exists() else self.run_dir / "last").resolve()
+        return resolve_checkpoint(self.run_dir, prefer="best")
 
     def _batches(self):
         """This epoch's micro-batches, from where the run stands (skipping those already trained on)."""
@@ -143,7 +157,7 @@ class _Trainer:
             sampler.set_epoch(self.epoch)
         seed = _epoch_seed(self.tc.seed, self.epoch, self.info.rank)
         seed_everything(seed)
-        generator = getattr(self.loader, "generator", None)  # shuffling and worker seeds, when the loader has one
+        generator = getattr(self.loader, "generator", None)  # worker seeds, when the loader has a generator
         if generator is not None:
             generator.manual_seed(seed)
         batches = iter(self.loader)
@@ -217,22 +231,27 @@ class _Trainer:
                         f"the last good checkpoint is {last}")
 
     def _end_epoch(self) -> None:
+        """Save the epoch's checkpoint, then (every ``eval_every`` epochs and at the end) evaluate it."""
         finished = self.step >= self.total_steps
-        every = self.tc.eval_every
-        metrics = None
-        if self.parts.evaluate is not None and every and ((self.epoch + 1) % every == 0 or finished):
-            metrics = self.parts.evaluate(unwrap(self.model), self.cfg, self.info, self.run_dir, self.step)
-            self._train_mode()
+        evaluate = self._evaluates() and ((self.epoch + 1) % self.tc.eval_every == 0 or finished)
         self.epoch += 1
-        best = False
+        self._save(self.epoch, evaluation="pending" if evaluate else "none")
+        if evaluate:
+            self._evaluate(self.epoch - 1)
+
+    def _evaluate(self, epoch: int) -> None:
+        """Evaluate the model as saved in ``self.last_path`` (the checkpoint of epoch ``epoch``) and record the result."""
+        metrics = self.parts.evaluate(unwrap(self.model), self.cfg, self.info, self.run_dir, self.step)
+        self._train_mode()
         if metrics is not None and self.info.is_main:
-            self.logger.log("eval", self.step, self.epoch - 1, metrics)
             score = self.parts.score(metrics) if self.parts.score else -math.inf
             best = score > self.best_score
             self.best_score = max(score, self.best_score)
-        self._save(self.epoch, metrics, best)
+            ckpt.record_evaluation(self.run_dir, self.last_path, metrics, best, self.best_score)
+            self.logger.log("eval", self.step, epoch, metrics)
+        barrier(self.info)
 
-    def _save(self, epoch: int, metrics: dict[str, float] | None = None, best: bool = False) -> None:
+    def _save(self, epoch: int, evaluation: str = "none") -> None:
         rngs = gather_to_main(ckpt.capture_rng(), self.info)
         if self.info.is_main:
             state = {"step": self.step, "epoch": epoch, "best_score": self.best_score, "rng": rngs,
@@ -240,16 +259,17 @@ class _Trainer:
                      "steps_per_epoch": self.steps_per_epoch, "world_size": self.info.world_size,
                      "sampler": {"epoch": epoch, "micro_batches_done": (self.step - epoch * self.steps_per_epoch) * self.tc.accumulate}}
             self.last_path = ckpt.save_checkpoint(self.run_dir, unwrap(self.model).state_dict(), state, self.cfg,
-                                                  step=self.step, epoch=epoch, metrics=metrics, best=best,
-                                                  keep=self.tc.keep_checkpoints)
+                                                  step=self.step, epoch=epoch, keep=self.tc.keep_checkpoints,
+                                                  evaluation=evaluation)
         barrier(self.info)
 
 
 def _load_init(model: torch.nn.Module, source: str) -> None:
     """Start from another checkpoint's weights (e.g. the detection stage before ``seg_frozen``)."""
-    _, state = ckpt.load_checkpoint(source, with_train_state=False)
-    result = model.load_state_dict(state["model"], strict=False)
-    if len(result.missing_keys) == len(model.state_dict()):
+    try:
+        _, state = ckpt.load_checkpoint(source, with_train_state=False)
+    except UserError as error:
+        raise UserError(f"train.init_from: {error}") from None
+    if not set(state["model"]) & set(model.state_dict()):
         raise UserError(f"train.init_from: {source} shares no weights with this model")
-    if result.unexpected_keys:
-        raise UserError(f"train.init_from: {source} has weights this model lacks: {', '.join(result.unexpected_keys[:5])}")
+    load_weights(model, state["model"], f"train.init_from: {state['path']}", allow_missing=True)

@@ -47,6 +47,9 @@ class TrainParts:
     score: Callable[[dict[str, float]], float] | None = None
     # (model, mode) -> puts the model in training mode (frozen parts may stay in eval mode)
     train_mode: Callable[[nn.Module, str], None] | None = None
+    # (cfg, info) -> None, before the first step when evaluations will run: UserError for an
+    # evaluation setting or validation split that would make the first evaluation fail
+    check_evaluation: Callable[[Any, DistInfo], None] | None = None
 
 
 def _frozen_modules(model: nn.Module, mode: str) -> list[nn.Module]:
@@ -111,7 +114,7 @@ class Ego3rtLosses:
 def ego3rt_parts() -> TrainParts:
     """The real model, data, losses and evaluation of ego3rt."""
     from ego3rt.data import build_loader
-    from ego3rt.eval.pipeline import evaluate_for_training, score
+    from ego3rt.eval.pipeline import check_evaluation, evaluate_for_training, score
     from ego3rt.model import build_model
 
     def loader(cfg: Any, split: str, train: bool, batch_size: int, workers: int, distributed: bool) -> Any:
@@ -119,4 +122,5 @@ def ego3rt_parts() -> TrainParts:
 
     return TrainParts(build_model=build_model, build_loader=loader, losses=Ego3rtLosses(),
                       backbone_parameters=lambda model: model.backbone_parameters(), freeze=freeze,
-                      evaluate=evaluate_for_training, score=score, train_mode=train_mode)
+                      evaluate=evaluate_for_training, score=score, train_mode=train_mode,
+                      check_evaluation=check_evaluation)
