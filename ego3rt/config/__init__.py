@@ -6,7 +6,15 @@ __all__ = ["apply_overrides", "from_dict", "load_config", "preset_names", "read_
 
 
 def load_run_config(preset=None, overrides=()):
-    """The run :class:`~ego3rt.config.schema.Config` from a preset name or path and ``--set`` overrides."""
-    from ego3rt.config.schema import Config
+    """The run :class:`~ego3rt.config.schema.Config` from a preset name or path and ``--set`` overrides.
 
-    return load_config(Config, preset, overrides)
+    Besides each section's own checks, the settings that must agree across sections are checked.
+    """
+    from ego3rt.config.schema import Config
+    from ego3rt.errors import UserError
+
+    cfg = load_config(Config, preset, overrides)
+    views, cameras = cfg.model.decoder.max_views, len(cfg.data.cameras)
+    if cameras > views:
+        raise UserError(f"config key 'model.decoder.max_views': expected at least the {cameras} cameras of data.cameras, got {views}")
+    return cfg

@@ -3,14 +3,17 @@
     cfg = load_config("tiny", ["model.decoder.num_layers=2"])
 
 A preset is ``ego3rt/configs/<name>.yaml`` or a path to a YAML file; it may name a
-``base:`` preset whose values it overrides. Unknown keys and wrong types raise a
-one-line UserError that names the key and, for unknown ones, the closest valid key.
+``base:`` preset whose values it overrides. Unknown keys, wrong types, non-finite numbers and
+values a dataclass's ``__post_init__`` refuses raise a one-line UserError that names the key
+(``config key 'train.lr': expected ..., got ...``) and, for unknown ones, the closest valid key.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
+import re
 import types
 import typing
 from importlib import resources
@@ -78,6 +81,8 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
                 pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise UserError(f"config key '{key}': expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise UserError(f"config key '{key}': expected a finite number, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
@@ -107,7 +112,26 @@ def from_dict(cls: type[T], data: dict[str, Any], prefix: str = "") -> T:
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as error:
-        raise UserError(f"config '{prefix or cls.__name__}': {error}") from None
+        raise UserError(_refusal(str(error), prefix, names, cls.__name__)) from None
+
+
+_KEYED = re.compile(r"([A-Za-z_][\w.\[\]]*): (.*)", re.DOTALL)
+
+
+def _refusal(message: str, prefix: str, names: list[str], owner: str) -> str:
+    """A ``__post_init__`` refusal as ``config key '<full key>': <what>`` when it starts with a key.
+
+    The key may be relative to the dataclass ("lr: expected ...") or already full
+    ("train.lr: expected ..."); other messages are prefixed with the section.
+    """
+    keyed = _KEYED.fullmatch(message)
+    if keyed:
+        key, rest = keyed.groups()
+        if key.split(".")[0].split("[")[0] in names:
+            return f"config key '{prefix + '.' if prefix else ''}{key}': {rest}"
+        if prefix and (key == prefix or key.startswith(prefix + ".")):
+            return f"config key '{key}': {rest}"
+    return f"config '{prefix or owner}': {message}"
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

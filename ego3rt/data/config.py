@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from ego3rt.config.checks import at_least, in_range, non_negative
+
 NUSCENES_CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
 
 
@@ -69,6 +71,12 @@ class DataConfig:
             raise ValueError(f"crop_hw: expected no larger than resize_hw {self.resize_hw}, got {self.crop_hw}")
         if self.pad_divisor <= 0:
             raise ValueError(f"pad_divisor: expected a positive integer, got {self.pad_divisor}")
+        if len(set(self.cameras)) != len(self.cameras) or not all(self.cameras):
+            raise ValueError(f"cameras: expected distinct camera channels, got {list(self.cameras)}")
+        non_negative(brightness=self.brightness)
+        in_range(0.0, 1.0, contrast=self.contrast, saturation=self.saturation)
+        in_range(0.0, 180.0, hue=self.hue)
+        at_least(0, index_workers=self.index_workers)
 
     def split(self, train: bool) -> str:
         return self.train_split if train else self.val_split

@@ -8,6 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from ego3rt.config.checks import at_least, divides, in_range
+
 BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "efficientnet_b0", "vovnet39", "vovnet57", "vovnet99")
 
 
@@ -28,6 +30,10 @@ class BackboneConfig:
             raise ValueError(f"model.backbone.out_indices: expected stage numbers in 1..4, got {self.out_indices}")
         if any(s not in (1, 2, 3, 4) for s in self.dcn_stages):
             raise ValueError(f"model.backbone.dcn_stages: expected stage numbers in 1..4, got {self.dcn_stages}")
+        if list(self.out_indices) != sorted(set(self.out_indices)):
+            raise ValueError(f"model.backbone.out_indices: expected increasing stage numbers, got {list(self.out_indices)}")
+        if not -1 <= self.frozen_stages <= 4:
+            raise ValueError(f"model.backbone.frozen_stages: expected -1 (none) .. 4, got {self.frozen_stages}")
 
 
 @dataclass(frozen=True)
@@ -40,6 +46,11 @@ class ImageEncoderConfig:
     ffn_dim: int = 1024
     dropout: float = 0.1
     checkpoint: bool = False  # recompute each layer in the backward pass instead of keeping its activations
+
+    def __post_init__(self) -> None:
+        at_least(0, num_layers=self.num_layers)
+        at_least(1, heads=self.heads, points=self.points, ffn_dim=self.ffn_dim)
+        in_range(0.0, 1.0, high_open=True, dropout=self.dropout)
 
 
 @dataclass(frozen=True)
@@ -76,10 +87,19 @@ class DecoderConfig:
     sparse: bool = True  # MVAA computed for visible (eye, view) pairs only; False = the dense reference
     checkpoint: bool = False  # recompute each layer in the backward pass instead of keeping its activations
 
+    def __post_init__(self) -> None:
+        at_least(1, num_layers=self.num_layers, self_heads=self.self_heads, self_points=self.self_points,
+                 polar_heads=self.polar_heads, polar_qk_dim=self.polar_qk_dim, polar_v_dim=self.polar_v_dim,
+                 mvaa_heads=self.mvaa_heads, mvaa_points=self.mvaa_points, ffn_dim=self.ffn_dim, max_views=self.max_views)
+        in_range(0.0, 1.0, high_open=True, dropout=self.dropout)
+
 
 @dataclass(frozen=True)
 class BevEncoderConfig:
     num_blocks: int = 8  # residual bottlenecks (1x1 -> 3x3 -> 1x1) at embed_dim channels
+
+    def __post_init__(self) -> None:
+        at_least(0, num_blocks=self.num_blocks)
 
 
 @dataclass(frozen=True)
@@ -87,6 +107,9 @@ class HeadsConfig:
     det_channels: int = 64
     heatmap_bias: float = -2.19  # ours: CenterNet's prior; the authors' config uses -8
     seg_channels: int = 64
+
+    def __post_init__(self) -> None:
+        at_least(1, det_channels=self.det_channels, seg_channels=self.seg_channels)
 
 
 @dataclass(frozen=True)
@@ -103,8 +126,11 @@ class ModelConfig:
     seg_head: bool = False
 
     def __post_init__(self) -> None:
-        if self.embed_dim % 32 or self.embed_dim % self.decoder.mvaa_heads:
-            raise ValueError(f"model.embed_dim: expected a multiple of 32 and of the head count, got {self.embed_dim}")
+        if self.embed_dim < 32 or self.embed_dim % 32:  # GroupNorm(32) on every scale
+            raise ValueError(f"model.embed_dim: expected a positive multiple of 32, got {self.embed_dim}")
+        divides("model.image_encoder.heads", self.image_encoder.heads, "model.embed_dim", self.embed_dim)
+        divides("model.decoder.self_heads", self.decoder.self_heads, "model.embed_dim", self.embed_dim)
+        divides("model.decoder.mvaa_heads", self.decoder.mvaa_heads, "model.embed_dim", self.embed_dim)
         if self.eyes.layout == "rect" and self.decoder.polar_attention:
             raise ValueError("model.decoder.polar_attention: needs model.eyes.layout 'polar' (set it false for 'rect')")
         if not (self.det_head or self.seg_head):

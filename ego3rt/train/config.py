@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from ego3rt.config.checks import all_non_negative, at_least, in_range, non_negative, positive
 from ego3rt.train.loss_config import AugmentConfig, DecodeConfig, LossConfig
 
 # "det": detection only. "seg": segmentation only (the paper's single-task segmentation).
@@ -61,26 +62,25 @@ class TrainConfig:
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
-        positive = {"batch_size": self.batch_size, "accumulate": self.accumulate, "keep_checkpoints": self.keep_checkpoints}
-        for name, value in positive.items():
-            if value < 1:
-                raise ValueError(f"train.{name} must be >= 1, got {value}")
-        non_negative = {"epochs": self.epochs, "max_steps": self.max_steps, "workers": self.workers,
-                        "warmup_steps": self.warmup_steps, "log_every": self.log_every,
-                        "checkpoint_every": self.checkpoint_every, "eval_every": self.eval_every}
-        for name, value in non_negative.items():
-            if value < 0:
-                raise ValueError(f"train.{name} must be >= 0, got {value}")
+        at_least(1, batch_size=self.batch_size, accumulate=self.accumulate, keep_checkpoints=self.keep_checkpoints)
+        at_least(0, epochs=self.epochs, max_steps=self.max_steps, workers=self.workers, seed=self.seed,
+                 warmup_steps=self.warmup_steps, log_every=self.log_every, checkpoint_every=self.checkpoint_every,
+                 eval_every=self.eval_every)
         if self.epochs == 0 and self.max_steps == 0:
-            raise ValueError("train.epochs or train.max_steps must be > 0")
-        if not 0.0 < self.warmup_ratio <= 1.0:
-            raise ValueError(f"train.warmup_ratio must be in (0, 1], got {self.warmup_ratio}")
-        if not 0.0 <= self.min_lr <= self.lr:
-            raise ValueError(f"train.min_lr must be in [0, train.lr], got {self.min_lr}")
+            raise ValueError("epochs: expected epochs or max_steps > 0, got both 0")
+        positive(lr=self.lr)
+        non_negative(weight_decay=self.weight_decay, backbone_lr_mult=self.backbone_lr_mult, grad_clip=self.grad_clip)
+        in_range(0.0, self.lr, min_lr=self.min_lr)
+        in_range(0.0, 1.0, low_open=True, warmup_ratio=self.warmup_ratio)
         if self.device not in ("auto", "cpu", "cuda"):
-            raise ValueError(f"train.device must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
+            raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda', got {self.device!r}")
         if self.precision not in ("auto", "fp32", "bf16"):
-            raise ValueError(f"train.precision must be 'auto', 'fp32' or 'bf16', got {self.precision!r}")
+            raise ValueError(f"precision: expected 'auto', 'fp32' or 'bf16', got {self.precision!r}")
+        loss = self.loss
+        non_negative(**{f"loss.{k}": getattr(loss, k) for k in ("heatmap_weight", "box_weight", "attribute_weight",
+                                                                "focal_alpha", "focal_gamma")})
+        all_non_negative("loss.code_weights", loss.code_weights)
+        all_non_negative("loss.seg_weights", loss.seg_weights)
 
 
 @dataclass(frozen=True)
@@ -90,3 +90,15 @@ class EvalConfig:
     precision: Literal["auto", "fp32", "bf16"] = "auto"  # as train.precision, for eval / predict / visualize
     max_boxes_per_sample: int = 500  # the nuScenes detection challenge's limit
     decode: DecodeConfig = field(default_factory=DecodeConfig)
+
+    def __post_init__(self) -> None:
+        at_least(1, batch_size=self.batch_size, max_boxes_per_sample=self.max_boxes_per_sample)
+        if self.max_boxes_per_sample > 500:
+            raise ValueError(f"max_boxes_per_sample: expected at most 500 (the devkit refuses more), got {self.max_boxes_per_sample}")
+        in_range(0.0, 1.0, low_open=True, high_open=True, seg_threshold=self.seg_threshold)
+        if self.precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"precision: expected 'auto', 'fp32' or 'bf16', got {self.precision!r}")
+        decode = self.decode
+        in_range(0.0, 1.0, high_open=True, **{"decode.score_threshold": decode.score_threshold})
+        non_negative(**{"decode.moving_speed": decode.moving_speed})
+        all_non_negative("decode.nms_radii", [r for group in decode.nms_radii for r in group])

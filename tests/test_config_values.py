@@ -1,0 +1,55 @@
+"""Config values that cannot work are refused when the config loads, naming the key: "config key 'k': expected ..., got ..."."""
+
+from __future__ import annotations
+
+import pytest
+
+from ego3rt.config import load_run_config
+from ego3rt.errors import UserError
+
+BAD = [
+    ("model.image_encoder.heads=3", "model.image_encoder.heads", "a divisor of model.embed_dim = 64, got 3"),
+    ("model.decoder.self_heads=5", "model.decoder.self_heads", "a divisor of model.embed_dim = 64, got 5"),
+    ("model.decoder.mvaa_heads=6", "model.decoder.mvaa_heads", "a divisor of model.embed_dim = 64, got 6"),
+    ("model.decoder.num_layers=0", "model.decoder.num_layers", "a positive integer, got 0"),
+    ("model.image_encoder.dropout=1.5", "model.image_encoder.dropout", "a number in [0, 1), got 1.5"),
+    ("model.decoder.dropout=1", "model.decoder.dropout", "a number in [0, 1), got 1.0"),
+    ("model.embed_dim=48", "model.embed_dim", "a positive multiple of 32, got 48"),
+    ("model.heads.seg_channels=0", "model.heads.seg_channels", "a positive integer, got 0"),
+    ("model.backbone.frozen_stages=5", "model.backbone.frozen_stages", "-1 (none) .. 4, got 5"),
+    ("model.backbone.out_indices=[4, 2]", "model.backbone.out_indices", "increasing stage numbers, got [4, 2]"),
+    ("model.decoder.max_views=3", "model.decoder.max_views", "at least the 6 cameras of data.cameras, got 3"),
+    ("model.eyes.height=.nan", "model.eyes.height", "a finite number, got nan"),
+    ("train.weight_decay=-1", "train.weight_decay", "a number >= 0, got -1.0"),
+    ("train.grad_clip=-3", "train.grad_clip", "a number >= 0, got -3.0"),
+    ("train.lr=inf", "train.lr", "a finite number, got inf"),
+    ("train.lr=0", "train.lr", "a number > 0, got 0.0"),
+    ("train.min_lr=1", "train.min_lr", "a number in [0, 0.001], got 1.0"),
+    ("train.backbone_lr_mult=-0.1", "train.backbone_lr_mult", "a number >= 0, got -0.1"),
+    ("train.seed=-1", "train.seed", "an integer >= 0, got -1"),
+    ("train.workers=-1", "train.workers", "an integer >= 0, got -1"),
+    ("train.loss.seg_weights=[1, 1, -1, 1, 1]", "train.loss.seg_weights", "numbers >= 0"),
+    ("eval.batch_size=0", "eval.batch_size", "a positive integer, got 0"),
+    ("eval.max_boxes_per_sample=501", "eval.max_boxes_per_sample", "at most 500"),
+    ("eval.seg_threshold=0", "eval.seg_threshold", "a number in (0, 1), got 0.0"),
+    ("eval.decode.score_threshold=-0.5", "eval.decode.score_threshold", "a number in [0, 1), got -0.5"),
+    ("data.cameras=[CAM_FRONT, CAM_FRONT]", "data.cameras", "distinct camera channels"),
+    ("data.contrast=1.5", "data.contrast", "a number in [0, 1], got 1.5"),
+    ("data.index_workers=-2", "data.index_workers", "an integer >= 0, got -2"),
+]
+
+
+@pytest.mark.parametrize("override, key, expected", BAD, ids=[b[0] for b in BAD])
+def test_value_that_cannot_work_names_its_key(override: str, key: str, expected: str) -> None:
+    with pytest.raises(UserError) as info:
+        load_run_config("tiny", [override])
+    assert str(info.value) == f"config key '{key}': expected {expected}" or str(info.value).startswith(
+        f"config key '{key}': expected {expected}")
+    assert "\n" not in str(info.value)
+
+
+def test_every_preset_loads() -> None:
+    from ego3rt.config import preset_names
+
+    for name in preset_names():
+        load_run_config(name)
