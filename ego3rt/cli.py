@@ -3,8 +3,10 @@
 Each command module defines ``HELP`` (one line), ``add_arguments(parser)`` and
 ``run(args) -> int``, and imports heavy libraries inside ``run`` so that
 ``ego3rt --help`` stays fast. Errors meant for users are :class:`UserError`: they
-print as one line and exit 2. Anything else prints one line too (set
-``EGO3RT_DEBUG=1`` for the traceback) and exits 1.
+print as one line and exit 2; so do bad arguments (argparse) and an operating-system
+refusal that no command turned into a UserError (naming the path and the cause). Ctrl-C
+prints one line and exits 130. Anything else is a bug: it prints one line too (set
+``EGO3RT_DEBUG=1`` for the traceback) and exits 1. Warnings print as one ``warning:`` line.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import importlib
 import os
 import sys
 import traceback
+import warnings
 
 from ego3rt.errors import UserError
 
@@ -32,8 +35,7 @@ COMMANDS = {
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, like every other user error
-        self.print_usage(sys.stderr)
-        raise SystemExit(f"{self.prog}: error: {message}")
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,11 +59,26 @@ def _version() -> str:
         return "unknown"
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    text = " ".join(str(message).split())
+    print(f"warning: {text}", file=file or sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warning
+    try:
+        return _main(argv)
+    finally:
+        warnings.showwarning = shown
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()
+        print(f"error: ego3rt: expected a command, one of {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
     try:
         return int(args._run(args) or 0)
@@ -71,6 +88,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
+    except OSError as error:  # the disk or the filesystem refused: not a bug of ours
+        if os.environ.get("EGO3RT_DEBUG"):
+            traceback.print_exc()
+        where = f"{error.filename}: " if error.filename else ""
+        print(f"error: {where}{error.strerror or error}", file=sys.stderr)
+        return 2
     except Exception as error:  # noqa: BLE001 - the last line of defence against a bare traceback
         if os.environ.get("EGO3RT_DEBUG"):
             traceback.print_exc()

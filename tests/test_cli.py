@@ -27,10 +27,22 @@ def test_user_error_is_one_line_and_exit_2():
     assert "Traceback" not in result.stderr
 
 
-def test_bad_arguments_exit_2(capsys):
-    try:
-        main(["no-such-command"])
-    except SystemExit as exit_:
-        assert exit_.code not in (0, None)
-    else:
-        raise AssertionError("an unknown subcommand must fail")
+def test_bad_arguments_are_one_line_and_exit_2():
+    for args, expected in ((["no-such-command"], "error: ego3rt: argument COMMAND: invalid choice: 'no-such-command'"),
+                           (["train", "--data"], "error: ego3rt train: argument --data: expected one argument"),
+                           (["index", "--data", ".", "--workers", "-1"],
+                            "error: ego3rt index: argument --workers: expected an integer >= 0, got -1"),
+                           ([], "error: ego3rt: expected a command, one of demo,")):
+        result = run(*args)
+        assert result.returncode == 2, args
+        assert result.stderr.startswith(expected) and result.stderr.count("\n") == 1, result.stderr
+
+
+def test_warnings_are_one_line_and_only_while_the_command_runs(capsys):
+    import warnings
+
+    from ego3rt.cli import _one_line_warning
+
+    before = warnings.showwarning
+    assert main(["config", "--list"]) == 0
+    assert warnings.showwarning is before and before is not _one_line_warning

@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ego3rt.demo import run_demo
+    from ego3rt.outputs import check_output_dir
 
+    check_output_dir(args.out, "--out")
     run_demo(args.out, args.config, args.overrides, args.world, args.world_overrides, fresh=args.fresh)
     return 0

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ego3rt.commands.arguments import non_negative_int, positive_int
+
 HELP = "score a checkpoint (or a results file) on a split with the nuScenes devkit; prints a table, writes metrics.json"
 
 
@@ -13,8 +15,8 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, metavar="DIR", help="nuScenes-format data root")
     parser.add_argument("--split", default=None, help="split name (default: the checkpoint's data.val_split)")
     parser.add_argument("--version", default=None, help="table folder under --data (default: the checkpoint's, or the only one)")
-    parser.add_argument("--batch-size", type=int, default=None, help="samples per batch (default: eval.batch_size)")
-    parser.add_argument("--workers", type=int, default=None, help="data loader workers (default: train.workers)")
+    parser.add_argument("--batch-size", type=positive_int, default=None, help="samples per batch (default: eval.batch_size)")
+    parser.add_argument("--workers", type=non_negative_int, default=None, help="data loader workers (default: train.workers)")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
 
@@ -30,16 +32,19 @@ def run(args: argparse.Namespace) -> int:
     from ego3rt.errors import UserError
     from ego3rt.eval.devkit import guess_version
     from ego3rt.eval.report import format_metrics, write_metrics
+    from ego3rt.outputs import check_output_dir
 
     if (args.checkpoint is None) == (args.results is None):
         raise UserError("ego3rt eval: give exactly one of --checkpoint CKPT or --results FILE")
+    if args.out is not None:  # before anything is computed
+        check_output_dir(args.out, "--out")
     if args.results is not None:
         from ego3rt.eval.detection import evaluate_detection
 
         version = args.version or guess_version(args.data)
         if args.split is None:
             raise UserError("--split: required with --results")
-        out = Path(args.out or Path("runs") / "eval" / Path(args.results).stem / args.split)
+        out = check_output_dir(args.out or Path("runs") / "eval" / Path(args.results).stem / args.split, "--out")
         detection = evaluate_detection(args.data, version, args.split, args.results, out)
         metrics = {"split": args.split, "version": version, "results": str(args.results), "detection": detection}
         path = write_metrics(metrics, out)
@@ -55,13 +60,14 @@ def run(args: argparse.Namespace) -> int:
 def _evaluate_checkpoint(args: argparse.Namespace):
     from ego3rt.eval.model_io import decoder_for, load_run
     from ego3rt.eval.pipeline import evaluate_model
+    from ego3rt.outputs import check_output_dir
     from ego3rt.train.distributed import cleanup, init_distributed
 
     info = init_distributed(args.device)
     try:
         model, cfg, state = load_run(args.checkpoint, args)
         split = args.split or cfg.data.val_split
-        out = Path(args.out or Path("runs") / "eval" / Path(state["path"]).name / split)
+        out = check_output_dir(args.out or Path("runs") / "eval" / Path(state["path"]).name / split, "--out")
         extra = {"checkpoint": str(state["path"]), "step": state["step"]}
         metrics = evaluate_model(model, cfg, split, out, info.device, decoder_for(cfg), info,
                                  progress=args.progress and info.is_main, extra=extra)

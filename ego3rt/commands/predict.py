@@ -20,8 +20,10 @@ def run(args: argparse.Namespace) -> int:
     from ego3rt.errors import UserError
     from ego3rt.eval.model_io import decoder_for, load_run
     from ego3rt.eval.pipeline import complete_and_write, infer_split
+    from ego3rt.outputs import check_output_file
     from ego3rt.train.distributed import cleanup, init_distributed
 
+    check_output_file(args.out, "--out")  # before the inference, not after it
     info = init_distributed(args.device)
     try:
         model, cfg, _ = load_run(args.checkpoint, args)

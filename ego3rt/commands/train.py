@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
     parser.add_argument("--data", required=True, metavar="DIR", help="nuScenes-format data root (sets data.dataroot)")
     parser.add_argument("--version", default=None, help="table folder under --data (sets data.version; default: the preset's, else the only one)")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+    parser.add_argument("--out", default=None, metavar="DIR",
                         help="run directory: checkpoints, log.jsonl, tensorboard/ (default runs/<preset>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly where it stopped")
 
@@ -28,8 +28,11 @@ def run(args: argparse.Namespace) -> int:
 
     from ego3rt.config import load_run_config
     from ego3rt.errors import UserError
+    from ego3rt.outputs import check_output_dir
     from ego3rt.train.loop import train
 
+    out = check_output_dir(Path("runs") / (Path(args.config).stem if args.config else "default")
+                           if args.out is None else args.out, "--out")
     data = Path(args.data)
     if not data.is_dir():
         raise UserError(f"--data {data}: not a directory")
@@ -39,7 +42,6 @@ def run(args: argparse.Namespace) -> int:
         from ego3rt.eval.devkit import guess_version
 
         cfg = load_run_config(args.config, [*overrides, f"data.version={guess_version(data)}"])
-    out = args.out or Path("runs") / (Path(args.config).stem if args.config else "default")
     best = train(cfg, out, resume=args.resume)
     if os.environ.get("RANK", "0") == "0":  # torchrun's rank; one line per run, not per process
         print(f"checkpoint: {best}")

@@ -16,7 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     which.add_argument("--sample", default=None, metavar="TOKEN", help="sample token to draw")
     which.add_argument("--index", type=int, nargs="+", default=[0], metavar="I",
                        help="position(s) of the sample(s) in the split (default 0); later ones are named index<I>_*.png")
-    parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="folder for the pictures")
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for the pictures")
     parser.add_argument("--version", default=None, help="table folder under --data (default: the checkpoint's, or the only one)")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument("--score-threshold", type=float, default=0.3, metavar="S", help="draw boxes scoring at least S (default 0.3)")
@@ -29,8 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ego3rt.outputs import check_output_dir
     from ego3rt.viz.visualize import visualize_checkpoint
 
+    check_output_dir(args.out, "--out")  # before the model runs
     result = visualize_checkpoint(
         args.checkpoint, args.data, args.out, split=args.split, sample=args.sample, index=args.index,
         version=args.version, device=args.device, score_threshold=args.score_threshold, with_gt=not args.no_gt,
