@@ -75,16 +75,20 @@ def test_unreadable_rig(tmp_path, capsys):
     assert code == 2 and "--rig" in err and "missing.json" in err
 
 
-def test_non_empty_out_is_kept_unless_overwrite(tmp_path, capsys):
+def test_non_empty_out_is_kept_and_overwrite_replaces_only_a_world(tmp_path, capsys):
     out = tmp_path / "w"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     code, err = _run(capsys, "--out", str(out), *SMALL)
     assert code == 2 and "--out" in err and "--overwrite" in err
+    code, err = _run(capsys, "--out", str(out), *SMALL, "--overwrite")  # not a folder ego3rt wrote: refused
+    assert code == 2 and "replaces only a folder written by `ego3rt synth`" in err and len(err.splitlines()) == 1
     assert _leftovers(out) == ["keep.txt"] and _leftovers(tmp_path) == ["w"]
-    code, _ = _run(capsys, "--out", str(out), *SMALL, "--overwrite", "--preview")
+    (out / "keep.txt").unlink()
+    code, _ = _run(capsys, "--out", str(out), *SMALL, "--preview")
     assert code == 0
-    assert {"v1.0-synth", "samples", "maps", "preview.png"} <= set(_leftovers(out)) and "keep.txt" not in _leftovers(out)
+    code, _ = _run(capsys, "--out", str(out), *SMALL, "--overwrite", "--seed", "3")  # a world: replaced
+    assert code == 0 and ".ego3rt-synth.json" in _leftovers(out) and "preview.png" not in _leftovers(out)
     assert _leftovers(tmp_path) == ["w"]  # no temporary folders left behind
 
 

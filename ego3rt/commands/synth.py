@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--version", default=None, metavar="NAME", help="dataset version folder (default: v1.0-synth)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="any other SynthConfig field, e.g. --set blocks=[4,4] (repeatable)")
-    parser.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
+    parser.add_argument("--overwrite", action="store_true", help="replace a non-empty --out written by `ego3rt synth`")
     parser.add_argument("--preview", nargs="?", const="", default=None, metavar="PNG",
                         help="also write a preview picture (default path: DIR/preview.png)")
 
@@ -70,9 +70,13 @@ def run(args: argparse.Namespace) -> int:
 
     from ego3rt.synth.generate import check_target, generate
 
+    from ego3rt.outputs import check_output_file
+
     out = Path(args.out)
     check_target(out, args.overwrite)
     cfg = config_from_args(args)
+    if args.preview:  # the default, DIR/preview.png, lands in the checked --out
+        check_output_file(args.preview, "--preview")
     start = time.perf_counter()
     world = generate(out, cfg, overwrite=args.overwrite)
     seconds = time.perf_counter() - start

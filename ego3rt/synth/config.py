@@ -50,6 +50,8 @@ class SynthConfig:
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")
+        if self.seed < 0:
+            raise ValueError(f"seed: expected an integer >= 0, got {self.seed}")
         if len(self.image_size) != 2 or min(self.image_size) < 8:
             raise ValueError(f"image_size: expected (W, H) of at least 8 pixels each, got {self.image_size}")
         if not 0 <= self.val_scenes < self.scenes:

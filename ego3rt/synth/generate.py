@@ -4,6 +4,12 @@
     <dataroot>/samples/<CHANNEL>/<log>__<CHANNEL>__<timestamp>.jpg | .pcd.bin
     <dataroot>/maps/<token>.png                  (the map table's semantic prior)
     <dataroot>/maps/expansion/<location>.json    (the map expansion, version 1.3)
+    <dataroot>/.ego3rt-synth.json               (marker: a folder ego3rt wrote, which --overwrite may replace)
+
+``--overwrite`` replaces only a folder that holds the marker (or, written before the marker
+existed, nothing but what ``ego3rt synth`` writes); any other non-empty folder is refused.
+Temporary folders ``.<name>.partial-<pid>`` of processes that died (SIGKILL) are removed by the
+next run; a full disk or a read-only folder is one line naming the path, with nothing left.
 """
 
 from __future__ import annotations
@@ -12,19 +18,22 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
-from ego3rt.errors import UserError
+from ego3rt.outputs import os_refusal
 from ego3rt.synth.config import SynthConfig
 from ego3rt.synth.ground import semantic_prior
 from ego3rt.synth.lidar import scan
 from ego3rt.synth.map_writer import map_expansion
 from ego3rt.synth.render import render_camera
 from ego3rt.synth.tables import Tables, visibility_token, yaw_quaternion
+from ego3rt.synth.target import MARKER, check_target, remove_stale_temporaries
 from ego3rt.synth.world import STREAM_IMAGE, STREAM_LIDAR, SynthWorld, calibration_matrix, rng_for
 from ego3rt.classes import ATTRIBUTES
 from ego3rt.synth.agents import CATEGORY
@@ -37,14 +46,6 @@ class World:
     dataroot: Path
     version: str
     splits: dict[str, list[str]]
-
-
-def check_target(out_dir: Path, overwrite: bool) -> None:
-    """UserError unless out_dir is absent, an empty folder, or (with overwrite) any folder."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UserError(f"--out {out_dir}: exists and is not a directory")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not overwrite:
-        raise UserError(f"--out {out_dir}: directory is not empty (pass --overwrite to replace it)")
 
 
 def render_sample_camera(world: SynthWorld, scene: int, sample: int, channel: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -149,6 +150,11 @@ def _scene_job(scene: int) -> tuple[str, dict[str, list[dict]]]:
     return name, tables.records
 
 
+def _ignore_interrupts() -> None:
+    """Ctrl-C reaches the whole process group: the main process stops the pool, workers print nothing."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _scenes_in_parallel(world: SynthWorld, root: Path, cal_tokens: dict[str, str], logs: list[str]):
     """(scene name, its table records) per scene, in scene order, from cfg.workers forked processes.
 
@@ -162,7 +168,7 @@ def _scenes_in_parallel(world: SynthWorld, root: Path, cal_tokens: dict[str, str
         if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
             yield from map(_scene_job, range(world.cfg.scenes))
             return
-        with multiprocessing.get_context("fork").Pool(workers) as pool:
+        with multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_interrupts) as pool:
             yield from pool.imap(_scene_job, range(world.cfg.scenes))
     finally:
         _FORKED = None
@@ -189,6 +195,7 @@ def _write(root: Path, cfg: SynthConfig, world: SynthWorld) -> dict[str, list[st
     splits = {name: [names[i] for i in idx] for name, idx in cfg.split_scene_indices.items()}
     tables.write(root / cfg.version)
     (root / cfg.version / "splits.json").write_text(json.dumps(splits, indent=1))
+    (root / MARKER).write_text(json.dumps({"format": "ego3rt-synth", "version": cfg.version, "seed": cfg.seed}) + "\n")
     return splits
 
 
@@ -202,11 +209,16 @@ def generate(out_dir: Path, cfg: SynthConfig, overwrite: bool = False) -> World:
     check_target(out_dir, overwrite)
     world = SynthWorld(cfg)
     _ = world.rig  # a bad rig file fails here, before anything is written
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    for name, scenes in cfg.split_scene_indices.items():
+        if not scenes:
+            warnings.warn(f"split {name}: has no scenes ({cfg.scenes} scenes, val_scenes={cfg.val_scenes}); "
+                          f"training with evaluations on it will be refused", stacklevel=2)
+    remove_stale_temporaries(out_dir)
     tmp = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
     try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
         splits = _write(tmp, cfg, world)
         if out_dir.exists():
             trash = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}"
@@ -215,6 +227,9 @@ def generate(out_dir: Path, cfg: SynthConfig, overwrite: bool = False) -> World:
             shutil.rmtree(trash, ignore_errors=True)
         else:
             tmp.rename(out_dir)
+    except OSError as error:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise os_refusal(error, out_dir, "write the dataset") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
