@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 
+from ego3rt.commands.arguments import non_negative_int
 from ego3rt.commands.config import add_config_arguments
 
 HELP = "build the cached index (sample records + BEV map targets) of a nuScenes-format root's split"
+# What indexing checks of every image: its header (format, size) and, for a JPEG, that the file
+# holds its end marker (not truncated); --decode decodes every image too.
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -15,8 +18,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="split name (built-in or from <version>/splits.json; repeatable); default: data.train_split and data.val_split")
     add_config_arguments(parser)
     parser.add_argument("--rebuild", action="store_true", help="rebuild even when a valid cached index exists")
-    parser.add_argument("--workers", type=int, default=None, metavar="N", help="processes rasterising map targets (default data.index_workers)")
+    parser.add_argument("--workers", type=non_negative_int, default=None, metavar="N", help="processes rasterising map targets (default data.index_workers)")
     parser.add_argument("--skip-bad", action="store_true", help="leave out samples with bad input (warned and counted) instead of failing")
+    parser.add_argument("--decode", action="store_true",
+                        help="also decode every image of the split (indexing reads headers and checks JPEG end markers only)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,5 +37,21 @@ def run(args: argparse.Namespace) -> int:
         state = "built" if index.built else "cached"
         maps = "with map targets" if index.maps is not None else "without map targets"
         skipped = f", {len(index.skipped)} bad samples skipped" if index.skipped else ""
-        print(f"{split}: {len(index.records)} samples, {boxes} boxes, {maps}{skipped} ({state}: {index.path})")
+        images = f"{decode_all(cfg, index.records)} images decoded" if args.decode else "image headers checked, not decoded"
+        print(f"{split}: {len(index.records)} samples, {boxes} boxes, {maps}{skipped}, {images} ({state}: {index.path})")
     return 0
+
+
+def decode_all(cfg, records: list[dict]) -> int:
+    """Decode every image of ``records`` (UserError naming the first that fails); returns how many."""
+    from pathlib import Path
+
+    from ego3rt.data.images import read_image
+
+    root = Path(cfg.data.dataroot)
+    count = 0
+    for record in records:
+        for camera in record["images"]:
+            read_image(root / camera["filename"], camera["hw"])
+            count += 1
+    return count

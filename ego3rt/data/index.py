@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -125,6 +126,13 @@ def _rasterise(job: tuple[str, np.ndarray]) -> np.ndarray:
     return np.packbits(map_targets(_POOL_STATE["maps"][location], pose, _POOL_STATE["grid"]), axis=-1)
 
 
+def _ignore_interrupts() -> None:
+    """Ctrl-C reaches the whole process group: the main process stops the pool, workers print nothing."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _rasterise_all(map_apis: dict, jobs: list[tuple[str, np.ndarray]], grid, workers: int):
     """Packed map masks of every (location, global_from_bev) job, in order; in forked processes when many."""
     import multiprocessing
@@ -138,7 +146,7 @@ def _rasterise_all(map_apis: dict, jobs: list[tuple[str, np.ndarray]], grid, wor
         if workers <= 1 or len(jobs) < 64 or "fork" not in multiprocessing.get_all_start_methods():
             yield from tqdm(map(_rasterise, jobs), **progress)
             return
-        with multiprocessing.get_context("fork").Pool(workers) as pool:
+        with multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_interrupts) as pool:
             yield from tqdm(pool.imap(_rasterise, jobs, chunksize=4), **progress)
     finally:
         _POOL_STATE.clear()
@@ -164,6 +172,9 @@ def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False) 
             if replace or _load(final, expected) is None:
                 shutil.rmtree(final, ignore_errors=True)
                 os.rename(tmp, final)
+    except OSError as error:  # a full disk or a read-only cache folder, while writing it
+        raise UserError(f"{final}: cannot write the index cache ({error.strerror or error}); "
+                        f"set data.cache_dir or $EGO3RT_CACHE") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     index = _load(final, expected)
@@ -223,7 +234,9 @@ def _write(cfg, split: str, skip_bad: bool, expected: str, tmp: Path) -> tuple[l
         del maps
     data = {"format": INDEX_FORMAT, "fingerprint": expected, "records": records, "skipped": skipped,
             "has_maps": use_maps, "map_hw": list(map_hw)}
-    torch.save(data, tmp / "index.pt")
+    buffer = io.BytesIO()  # serialised in memory: a full disk is an OSError, not torch's RuntimeError
+    torch.save(data, buffer)
+    (tmp / "index.pt").write_bytes(buffer.getvalue())
     return skipped, len(tokens)
 
 

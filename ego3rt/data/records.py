@@ -47,6 +47,32 @@ def _intrinsic(calib: dict[str, Any], what: str) -> torch.Tensor:
     return matrix
 
 
+_END_MARKERS = {"JPEG": b"\xff\xd9", "PNG": b"IEND\xaeB`\x82"}
+
+
+def _has_end_marker(path: Path, kind: str, window: int = 1024) -> bool:
+    """Whether a JPEG or PNG file holds its end marker: a cheap test for truncation.
+
+    The indexing reads image headers, not their data; a file cut short keeps its header but
+    loses the marker. Usually the file ends with it (give or take padding); a JPEG with a tail
+    after it must still hold FF D9 after its last start-of-scan marker (FF DA): entropy-coded
+    data never holds FF D9 (header tables may). Decoding every image is ``ego3rt index --decode``.
+    """
+    marker = _END_MARKERS[kind]
+    with open(path, "rb") as handle:
+        handle.seek(0, 2)
+        size = handle.tell()
+        handle.seek(max(0, size - window))
+        if handle.read().rstrip(b"\0\r\n ").endswith(marker):
+            return True
+        if kind != "JPEG":
+            return False
+        handle.seek(0)
+        data = handle.read()
+    scan = data.rfind(b"\xff\xda")
+    return scan >= 0 and data.find(marker, scan + 2) >= 0
+
+
 def image_record(nusc, sample: dict[str, Any], channel: str, lidar_pose: dict[str, Any]) -> dict[str, Any]:
     """One camera of a sample: file, size, intrinsics (3, 3) and bev_from_cam (4, 4), float64; checked."""
     token = sample["data"].get(channel)
@@ -65,8 +91,11 @@ def image_record(nusc, sample: dict[str, Any], channel: str, lidar_pose: dict[st
     try:
         with Image.open(path) as image:  # reads the header only
             width, height = image.size
+            kind = image.format
     except OSError as error:
         raise UserError(f"{path}: not a readable image ({error})") from None
+    if kind in _END_MARKERS and not _has_end_marker(path, kind):
+        raise UserError(f"{path}: truncated image (the {kind} data has no end marker)")
     if (height, width) != (sd["height"], sd["width"]):
         raise UserError(f"{path}: image is {width}x{height} but sample_data {token} says {sd['width']}x{sd['height']}")
     return {

@@ -37,18 +37,47 @@ def map_folder(dataroot: str | Path) -> Path:
     return Path(dataroot) / "maps" / "expansion"
 
 
+def _invalid_json(folder: Path) -> str:
+    """Which table of ``folder`` is not valid JSON (read again, only after the devkit failed on one)."""
+    for name in TABLES:
+        path = folder / f"{name}.json"
+        try:
+            json.loads(path.read_text())
+        except json.JSONDecodeError as error:
+            return f"{path}: not valid JSON ({error.msg} at line {error.lineno})"
+        except (OSError, UnicodeDecodeError) as error:
+            return f"{path}: unreadable table ({error})"
+    return f"{folder}: a table is not valid JSON"
+
+
+def _raw_tables(folder: Path) -> dict:
+    return {name: json.loads((folder / f"{name}.json").read_text()) for name in TABLES}
+
+
 def open_nuscenes(dataroot: str | Path, version: str):
-    """``NuScenes(version, dataroot)``, quietly, with UserError for missing or corrupt tables."""
+    """``NuScenes(version, dataroot)``, quietly; UserError naming the table that is missing, not valid JSON,
+    or links to a token that does not exist (:mod:`ego3rt.data.references`)."""
     from nuscenes.nuscenes import NuScenes
 
+    from ego3rt.data.references import first_problem
+
     table_files(dataroot, version)
+    folder = Path(dataroot) / version
     try:
         with contextlib.redirect_stdout(io.StringIO()):
-            return NuScenes(version=version, dataroot=str(dataroot), verbose=False)
-    except json.JSONDecodeError as error:
-        raise UserError(f"{Path(dataroot) / version}: a table is not valid JSON ({error.msg} at line {error.lineno})") from None
-    except (KeyError, IndexError, TypeError) as error:
-        raise UserError(f"{Path(dataroot) / version}: tables are inconsistent ({type(error).__name__}: {error})") from None
+            nusc = NuScenes(version=version, dataroot=str(dataroot), verbose=False)
+    except json.JSONDecodeError:
+        raise UserError(_invalid_json(folder)) from None
+    except UnicodeDecodeError as error:
+        raise UserError(f"{folder}: a table is not UTF-8 text ({error.reason})") from None
+    except Exception as error:  # noqa: BLE001 - the devkit's reverse index raises KeyError, TypeError, IndexError, Exception
+        problem = first_problem(_raw_tables(folder))
+        raise UserError(f"{folder}/{problem}" if problem else
+                        f"{folder}: tables are inconsistent ({type(error).__name__}: {error})") from None
+    problem = first_problem({name: getattr(nusc, name) for name in TABLES})
+    if problem:
+        raise UserError(f"{folder}/{problem}")
+    return nusc
 
 
 def split_scenes(nusc, split: str) -> list[str]:

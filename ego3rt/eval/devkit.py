@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import io
 import json
 from pathlib import Path
 
@@ -40,10 +38,9 @@ def open_nuscenes(dataroot: str | Path, version: str):
 
 @functools.lru_cache(maxsize=1)
 def _open_cached(dataroot: str, version: str, stamp: tuple[int, ...]):
-    from nuscenes import NuScenes
+    from ego3rt.data.tables import open_nuscenes as open_checked  # one-line errors naming the bad table
 
-    with contextlib.redirect_stdout(io.StringIO()):
-        return NuScenes(version=version, dataroot=dataroot, verbose=False)
+    return open_checked(dataroot, version)
 
 
 def guess_version(dataroot: str | Path) -> str:
