@@ -1,16 +1,23 @@
-"""Training throughput and peak memory of a preset (default: tiny on the CPU).
+"""Training throughput, peak memory and loss curves of a preset, fp32 against bf16 (default: tiny on the demo world).
 
-    .venv/bin/python benchmarks/bench_train.py [--config tiny] [--data DIR | --world tiny] [--steps 8]
+    .venv/bin/python benchmarks/bench_train.py [--config tiny] [--data DIR | --world demo] [--steps 8]
+        [--variants fp32,fp32-cl,bf16-cl] [--curve-steps 300]
 
-Measures, in the same process and on the same data:
+Per variant (precision and memory layout: ``fp32`` = fp32 NCHW, ``fp32-cl`` = fp32 channels_last,
+``bf16-cl`` = bf16 autocast with channels_last, the default where the CPU has AMX / AVX512-BF16),
+in the same run and on the same data:
   loop       ``ego3rt.train.loop.train`` with an iteration budget (loader, augmentation, targets,
              losses, AdamW, schedule, logging, one checkpoint at the end), samples/s from log.jsonl
              over the steps after ``--skip``;
   reference  forward + backward of the same model on one fixed batch already in memory (no
              loader, no optimiser): the compute floor. ``loop / reference`` is the loop's efficiency.
-Each runs in its own fresh process (reference, loop, reference again: the two references bracket
-the loop, whose machine load may drift). Peak memory: that process's peak resident set (CPU,
-imports included) or torch.cuda.max_memory_allocated (GPU).
+Each runs in its own fresh process; the references of each variant bracket its loop (the machine's
+load drifts). Peak memory: that process's peak resident set (CPU, imports included) or
+torch.cuda.max_memory_allocated (GPU). Ratios are against the first variant.
+
+``--curve-steps N``: each variant also trains N steps from the same seed and data (log every
+step); the table compares their loss curves (means over windows of the run) - bf16 should follow
+fp32 within the step-to-step noise, which it prints beside them.
 """
 
 from __future__ import annotations
@@ -42,13 +49,18 @@ def _reference(cfg, steps: int, skip: int) -> dict[str, float]:
     from ego3rt.train.parts import Ego3rtLosses
 
     device = pick_device(cfg.train.device)
+    from ego3rt.precision import autocast, autocast_dtype
+
     model = build_model(cfg).to(device).train()
+    if cfg.train.channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    dtype = autocast_dtype(cfg.train.precision, device)
     batch = next(iter(build_loader(cfg, cfg.data.train_split, True, cfg.train.batch_size, 0)))
     losses = Ego3rtLosses()
     times = []
     for _ in range(skip + steps):
         started = time.perf_counter()
-        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=device.type == "cuda"):
+        with autocast(device, dtype):
             total = sum(losses(model, batch, device, cfg).values())
         total.backward()
         model.zero_grad(set_to_none=True)
@@ -96,23 +108,55 @@ def _in_child(function, *args) -> dict[str, float]:
     return result
 
 
+VARIANTS = {"fp32": ("fp32", False), "fp32-cl": ("fp32", True), "bf16-cl": ("bf16", True), "bf16": ("bf16", False)}
+
+
+def _curve(cfg, run_dir: str) -> dict[str, list[float]]:
+    """Per-step training losses of ``cfg`` (its own process)."""
+    from ego3rt.train.logging import read_log
+    from ego3rt.train.loop import train
+
+    train(cfg, Path(run_dir))
+    return {"loss": [r["loss"] for r in read_log(Path(run_dir) / "log.jsonl") if r["kind"] == "train"]}
+
+
+def _windows(losses: list[float], count: int) -> list[tuple[float, float]]:
+    """(mean, standard error) of ``count`` consecutive windows of the curve."""
+    size = max(len(losses) // count, 1)
+    out = []
+    for i in range(count):
+        part = losses[i * size:(i + 1) * size]
+        if len(part) > 1:
+            out.append((statistics.fmean(part), statistics.stdev(part) / len(part) ** 0.5))
+    return out
+
+
 def main() -> int:
     from ego3rt.eval.results import finite_json, write_json
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="tiny")
     parser.add_argument("--data", default=None, help="a nuScenes-format root (default: generate the --world preset)")
-    parser.add_argument("--world", default="tiny", help="synthetic-world preset when --data is not given")
+    parser.add_argument("--world", default="demo", help="synthetic-world preset when --data is not given")
     parser.add_argument("--steps", type=int, default=8, help="measured steps")
     parser.add_argument("--skip", type=int, default=2, help="warm-up steps left out of the timing")
+    parser.add_argument("--variants", default="fp32,fp32-cl,bf16-cl", help=f"comma-separated, of {', '.join(VARIANTS)}")
+    parser.add_argument("--curve-steps", type=int, default=0, help="also train this many steps per variant and compare losses")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", default="runs/bench/train.json")
     args = parser.parse_args()
+    variants = [v for v in args.variants.split(",") if v]
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown or not variants:
+        print(f"error: --variants: expected names among {', '.join(VARIANTS)}, got {args.variants!r}", file=sys.stderr)
+        return 2
     torch.manual_seed(0)
 
     from ego3rt.config import load_run_config
+    from ego3rt.precision import cpu_bf16_features
     from ego3rt.train.distributed import pick_device
 
+    rows, curves = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
         version = []
@@ -124,33 +168,52 @@ def main() -> int:
             data = str(world.dataroot)
             version = [f"data.version={world.version}", f"data.train_split={synth.train_split}", f"data.val_split={synth.val_split}"]
         base = [f"data.dataroot={data}", *version, "train.eval_every=0", "train.progress=false", "train.log_every=1"]
-        cfg = load_run_config(args.config, [*base, *args.overrides, f"train.max_steps={args.skip + args.steps}"])
+        for name in variants:
+            precision, channels_last = VARIANTS[name]
+            variant = [*base, *args.overrides, f"train.precision={precision}", f"train.channels_last={str(channels_last).lower()}"]
+            cfg = load_run_config(args.config, [*variant, f"train.max_steps={args.skip + args.steps}"])
+            first = _in_child(_reference, cfg, args.steps, args.skip)
+            loop = _in_child(_loop, cfg, str(Path(tmp) / f"run-{name}"), args.skip)
+            second = _in_child(_reference, cfg, args.steps, args.skip)
+            reference = (first["samples_per_s"] + second["samples_per_s"]) / 2
+            rows.append({"variant": name, "precision": precision, "channels_last": channels_last,
+                         "loop_samples_per_s": loop["samples_per_s"], "reference_samples_per_s": reference,
+                         "reference_samples_per_s_each": [first["samples_per_s"], second["samples_per_s"]],
+                         "loop_over_reference": loop["samples_per_s"] / reference, "loop_wall_s": loop["wall_s"],
+                         "peak_memory_mib": loop["peak_mib"], "reference_peak_memory_mib": first["peak_mib"]})
+            if args.curve_steps:
+                curve_cfg = load_run_config(args.config, [*variant, f"train.max_steps={args.curve_steps}"])
+                curves[name] = _in_child(_curve, curve_cfg, str(Path(tmp) / f"curve-{name}"))["loss"]
         device = pick_device(cfg.train.device)
-        # reference, loop, reference: the machine's load drifts, the two references bracket the loop
-        first = _in_child(_reference, cfg, args.steps, args.skip)
-        loop = _in_child(_loop, cfg, str(Path(tmp) / "run"), args.skip)
-        second = _in_child(_reference, cfg, args.steps, args.skip)
-    reference_rate = (first["samples_per_s"] + second["samples_per_s"]) / 2
-    loop_rate, peak_loop, wall = loop["samples_per_s"], loop["peak_mib"], loop["wall_s"]
-    rss_before = first["peak_mib"]
-
     threads = torch.get_num_threads()
-    result = {
-        "config": args.config, "device": str(device), "threads": threads, "batch_size": cfg.train.batch_size,
-        "steps": args.steps, "loop_samples_per_s": loop_rate, "reference_samples_per_s": reference_rate,
-        "loop_over_reference": loop_rate / reference_rate, "loop_wall_s": wall,
-        "reference_samples_per_s_each": [first["samples_per_s"], second["samples_per_s"]],
-        "peak_memory_mib": peak_loop, "reference_peak_memory_mib": rss_before,
-        "memory_kind": "cuda max_memory_allocated" if device.type == "cuda" else "process peak RSS",
-    }
-    print(f"{'what':<34}{'value':>12}")
-    print(f"{'loop samples/s (median)':<34}{loop_rate:>12.3f}")
-    print(f"{'fwd+bwd reference samples/s':<34}{reference_rate:>12.3f}")
-    print(f"{'loop / reference':<34}{loop_rate / reference_rate:>12.2f}")
-    print(f"{'peak memory MiB (' + result['memory_kind'] + ')':<34}{peak_loop:>12.0f}")
-    print(f"{'fwd+bwd reference peak MiB':<34}{rss_before:>12.0f}")
-    print(f"{'loop / reference peak memory':<34}{peak_loop / rss_before:>12.2f}")
-    print(f"device {device}, {threads} threads, batch {cfg.train.batch_size}, {args.steps} steps after {args.skip}")
+    baseline = rows[0]
+    for row in rows:
+        row["loop_speedup"] = row["loop_samples_per_s"] / baseline["loop_samples_per_s"]
+        row["reference_speedup"] = row["reference_samples_per_s"] / baseline["reference_samples_per_s"]
+        row["memory_ratio"] = row["peak_memory_mib"] / baseline["peak_memory_mib"]
+    result = {"config": args.config, "device": str(device), "threads": threads, "batch_size": cfg.train.batch_size,
+              "cpu_bf16_features": list(cpu_bf16_features()), "steps": args.steps, "rows": rows,
+              "memory_kind": "cuda max_memory_allocated" if device.type == "cuda" else "process peak RSS"}
+    print(f"{'variant':<10}{'loop samples/s':>16}{'x ' + baseline['variant']:>10}{'fwd+bwd samples/s':>19}"
+          f"{'x ' + baseline['variant']:>10}{'loop/ref':>10}{'peak MiB':>10}{'x mem':>8}")
+    for row in rows:
+        print(f"{row['variant']:<10}{row['loop_samples_per_s']:>16.3f}{row['loop_speedup']:>10.2f}{row['reference_samples_per_s']:>19.3f}"
+              f"{row['reference_speedup']:>10.2f}{row['loop_over_reference']:>10.2f}{row['peak_memory_mib']:>10.0f}{row['memory_ratio']:>8.2f}")
+    print(f"device {device}, {threads} threads, CPU bf16 units: {', '.join(cpu_bf16_features()) or 'none'}, "
+          f"batch {cfg.train.batch_size}, {args.steps} steps after {args.skip}; memory: {result['memory_kind']}")
+    if curves:
+        count = 5
+        result["curves"] = {name: {"loss": losses, "windows": _windows(losses, count)} for name, losses in curves.items()}
+        print(f"\nloss over {args.curve_steps} steps, mean +- standard error per fifth of the run")
+        print(f"{'variant':<10}" + "".join(f"{f'steps {i + 1}/5':>20}" for i in range(count)))
+        for name in curves:
+            print(f"{name:<10}" + "".join(f"{f'{m:.3f} +- {e:.3f}':>20}" for m, e in result["curves"][name]["windows"]))
+        first = variants[0]
+        for name in variants[1:]:
+            (m0, e0), (m1, e1) = result["curves"][first]["windows"][-1], result["curves"][name]["windows"][-1]
+            gap = abs(m1 - m0) / max((e0**2 + e1**2) ** 0.5, 1e-12)
+            result["curves"][name]["last_window_gap_in_standard_errors"] = gap
+            print(f"{name} vs {first}, last fifth: {m1:.3f} vs {m0:.3f} ({gap:.1f} standard errors apart)")
     print(f"wrote {write_json(args.out, finite_json(result), indent=1)}")
     return 0
 

@@ -58,6 +58,7 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     from ego3rt.eval.pipeline import evaluate_model, headline
     from ego3rt.eval.report import format_metrics
     from ego3rt.model import build_model
+    from ego3rt.precision import autocast_dtype, describe
     from ego3rt.synth.config import load_synth_config
     from ego3rt.train.distributed import pick_device
     from ego3rt.train.loop import seed_everything, train
@@ -65,12 +66,15 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     from ego3rt.viz.visualize import visualize_checkpoint
 
     out = Path(out)
+    job_start = time.perf_counter()
     synth_cfg = load_synth_config(world_preset, world_overrides)
     data = [f"data.dataroot={out / 'world'}", f"data.version={synth_cfg.version}",
             f"data.train_split={synth_cfg.train_split}", f"data.val_split={synth_cfg.val_split}"]
     cfg = load_run_config(preset, data + list(overrides))  # a bad override fails before any work
     out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
     world = prepare_world(out, synth_cfg, world_preset, fresh)
+    world_seconds = time.perf_counter() - start
     for split in (synth_cfg.train_split, synth_cfg.val_split):
         if not world.splits.get(split):
             raise UserError(f"--world {world_preset}: split '{split}' has no scenes (splits: {sorted(world.splits)})")
@@ -87,6 +91,7 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
 
     device = pick_device(cfg.train.device, 0)
     split = cfg.data.val_split
+    start = time.perf_counter()
     _say(f"evaluating the trained model on {split} with the nuScenes DetectionEval")
     model, cfg, state = load_trained_model(checkpoint, str(world.dataroot), device)
     trained = evaluate_model(model, cfg, split, out / "eval", device, decoder_for(cfg) if cfg.model.det_head else None,
@@ -97,16 +102,23 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     untrained = evaluate_model(untrained_model, cfg, split, out / "eval_untrained", device,
                                decoder_for(cfg) if cfg.model.det_head else None, extra={"checkpoint": "untrained"})
     del untrained_model
+    eval_seconds = time.perf_counter() - start
 
     _say("drawing the pictures")
+    start = time.perf_counter()
     pictures = visualize_checkpoint(checkpoint, world.dataroot, out / "pictures", split=split, eval_dir=out / "eval")
+    picture_seconds = time.perf_counter() - start
+    minutes = {"world (generated or reused)": world_seconds, "training (this run)": train_seconds,
+               "evaluation (trained + untrained)": eval_seconds, "pictures": picture_seconds,
+               "total (without creating the venv)": time.perf_counter() - job_start}
     summary = {
         "split": split,
-        "train_minutes_this_run": round(train_seconds / 60, 2),
         "device": str(device),
         "torch_threads": torch.get_num_threads(),
+        "precision": describe(autocast_dtype(cfg.train.precision, device)),
         **trained,
         "untrained baseline": headline(untrained),
+        "wall time (minutes)": {key: round(value / 60, 2) for key, value in minutes.items()},
     }
     md, html = write_report(out, summary, list(pictures["pictures"].values()))
     print(format_metrics(trained))
@@ -115,5 +127,6 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     for key in ("mAP", "NDS", "mIoU"):
         if key in gained:
             _say(f"{key}: trained {gained[key]:.4f} vs untrained {baseline.get(key, float('nan')):.4f}")
+    _say("wall time: " + ", ".join(f"{key} {value / 60:.1f} min" for key, value in minutes.items()))
     _say(f"report: {md} (and {html})")
     return md

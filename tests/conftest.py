@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -29,3 +31,17 @@ def tiny_world(tmp_path_factory: pytest.TempPathFactory):
 
     out = tmp_path_factory.mktemp("synth") / "tiny"
     return generate(out, load_synth_config("tiny"))
+
+
+@pytest.fixture(scope="session")
+def all_root(tiny_world, tmp_path_factory) -> Path:
+    """The tiny world's tables with one more custom split, ``synth_all``, of both scenes: the val scene
+    alone lacks some classes, and a class without ground truth scores AP 0 in the devkit."""
+    root = tmp_path_factory.mktemp("all")
+    shutil.copytree(Path(tiny_world.dataroot) / tiny_world.version, root / tiny_world.version)
+    (root / "maps").symlink_to(Path(tiny_world.dataroot) / "maps")
+    (root / "samples").symlink_to(Path(tiny_world.dataroot) / "samples")
+    splits_file = root / tiny_world.version / "splits.json"
+    splits = json.loads(splits_file.read_text())
+    splits_file.write_text(json.dumps({**splits, "synth_all": sum(splits.values(), [])}))
+    return root

@@ -34,6 +34,9 @@ def test_bench_mvaa_compares_three_implementations_with_the_same_output(tmp_path
 @pytest.mark.slow
 def test_bench_train_runs_the_loop_with_workers(tmp_path: Path) -> None:
     out = tmp_path / "train.json"
-    run("bench_train.py", "--steps", "2", "--skip", "1", "--out", str(out))
+    printed = run("bench_train.py", "--world", "tiny", "--steps", "2", "--skip", "1", "--variants", "fp32,bf16-cl",
+                  "--curve-steps", "6", "--out", str(out))
     result = json.loads(out.read_text())
-    assert result["loop_samples_per_s"] > 0 and result["reference_samples_per_s"] > 0
+    assert [row["variant"] for row in result["rows"]] == ["fp32", "bf16-cl"]
+    assert all(row["loop_samples_per_s"] > 0 and row["reference_samples_per_s"] > 0 for row in result["rows"])
+    assert len(result["curves"]["bf16-cl"]["loss"]) == 6 and "standard errors apart" in printed

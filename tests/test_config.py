@@ -10,15 +10,15 @@ from ego3rt.config.schema import Config
 from ego3rt.errors import UserError
 
 
-def test_defaults_are_the_paper_grid():
+def test_defaults_are_the_paper_resolutions_on_a_grid_covering_the_devkit_range():
     cfg = load_run_config()
-    assert cfg.grid.det.shape == (160, 160) and cfg.grid.seg.shape == (480, 480)
-    assert round(cfg.grid.rho_max, 4) == 67.8823
+    assert cfg.grid.det.shape == (170, 170) and cfg.grid.seg.shape == (510, 510)  # 0.6 m and 0.2 m over [-51, 51] m
+    assert round(cfg.grid.rho_max, 4) == 72.1249
 
 
 def test_overrides_apply_and_keep_other_defaults():
-    cfg = load_run_config(None, ["grid.half_extent=51", "data.cameras=[CAM_FRONT, CAM_BACK]", "train.lr=1e-3"])
-    assert cfg.grid.half_extent == 51.0 and cfg.grid.det.shape == (170, 170)
+    cfg = load_run_config(None, ["grid.half_extent=48", "data.cameras=[CAM_FRONT, CAM_BACK]", "train.lr=1e-3"])
+    assert cfg.grid.half_extent == 48.0 and cfg.grid.det.shape == (160, 160)
     assert cfg.data.cameras == ("CAM_FRONT", "CAM_BACK")
     assert cfg.train.lr == 1e-3
     assert cfg.grid.seg_resolution == Config().grid.seg_resolution

@@ -95,9 +95,9 @@ def test_nms_per_class_radius_semantics_and_threshold():
     labels = torch.tensor([CLASS_INDEX[n] for n in ("pedestrian", "pedestrian", "car", "car")])
     scores = torch.tensor([0.8, 0.7, 0.5, 0.09])
     heads = ideal_heads(boxes, labels, scores)
-    squared = decode_detections(heads, GRID, DecodeConfig())[0]
+    squared = decode_detections(heads, GRID, DecodeConfig(local_maximum=False))[0]
     assert squared.scores.tolist() == pytest.approx([0.8, 0.5])
-    metres = decode_detections(heads, GRID, DecodeConfig(nms_distance="metres"))[0]
+    metres = decode_detections(heads, GRID, DecodeConfig(nms_distance="metres", local_maximum=False))[0]
     assert metres.scores.tolist() == pytest.approx([0.8, 0.7, 0.5])
 
 
@@ -202,6 +202,6 @@ def test_local_maximum_keeps_one_peak_per_blob_on_a_coarse_grid():
     head["heatmap"] = torch.logit(targets[0].heatmap.clamp(1e-6, 1 - 1e-6))  # a perfectly learnt Gaussian
     det = [head] + [{**{k: torch.zeros(1, c, *grid.shape) for k, c in box_coder.HEAD_CHANNELS.items()},
                      "heatmap": torch.full((1, len(g), *grid.shape), LOW)} for g in TASK_GROUPS[1:]]
-    assert len(decode_detections(det, grid, DecodeConfig())[0].scores) > 2
+    assert len(decode_detections(det, grid, DecodeConfig(local_maximum=False))[0].scores) > 2
     peaks = decode_detections(det, grid, DecodeConfig(local_maximum=True))[0]
     assert len(peaks.scores) == 2 and peaks.scores.tolist() == pytest.approx([1.0, 1.0], abs=1e-5)

@@ -8,7 +8,6 @@ devkit's own camera-frame boxes.
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -38,24 +37,12 @@ def nusc(tiny_world):
     return open_nuscenes(dataroot, version)
 
 
-ALL = "synth_all"
-
-
-@pytest.fixture(scope="module")
-def all_root(tiny_world, tmp_path_factory) -> Path:
-    """The tiny world's tables with one more custom split of both scenes: the val scene alone lacks
-    some classes, and a class without ground truth scores AP 0 in the devkit."""
-    root = tmp_path_factory.mktemp("all")
-    shutil.copytree(Path(tiny_world.dataroot) / tiny_world.version, root / tiny_world.version)
-    (root / "maps").symlink_to(Path(tiny_world.dataroot) / "maps")
-    splits_file = root / tiny_world.version / "splits.json"
-    splits = json.loads(splits_file.read_text())
-    splits_file.write_text(json.dumps({**splits, ALL: sum(splits.values(), [])}))
-    return root
+ALL = "synth_all"  # the split of every scene (conftest's all_root)
 
 
 def _ground_truth(nusc, token: str) -> dict[str, torch.Tensor]:
-    """The sample's annotations as ego3rt predictions (BEV frame), score 1.
+    """The sample's annotations as ego3rt predictions (BEV frame), with distinct scores in (0.5, 1]
+    (with equal scores the devkit's interpolation reads the errors of one true positive per class).
 
     Annotations without lidar or radar points are left out: the devkit drops them from the
     ground truth, so a prediction on one would be a false positive.
@@ -78,7 +65,7 @@ def _ground_truth(nusc, token: str) -> dict[str, torch.Tensor]:
     boxes = boxes_from_nuscenes(f64("translation"), f64("size"), f64("rotation"), velocity, rigid_inverse(g_from_b))
     return {
         "boxes": boxes,
-        "scores": torch.ones(len(rows), dtype=torch.float64),
+        "scores": 1.0 - 0.5 * torch.rand(len(rows), generator=torch.Generator().manual_seed(len(rows)), dtype=torch.float64),
         "labels": torch.tensor([r[1] for r in rows], dtype=torch.long),
         "attributes": torch.tensor([r[2] for r in rows], dtype=torch.long),
         "global_from_bev": g_from_b,

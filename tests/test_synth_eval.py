@@ -18,6 +18,7 @@ def _results(nusc: NuScenes, scenes: list[str], rng: np.random.Generator | None)
     """GT boxes with lidar points as predictions of every sample of ``scenes`` (noisy with an rng)."""
     scene_tokens = {s["token"] for s in nusc.scene if s["name"] in scenes}
     results = {}
+    order = np.random.default_rng(123)  # distinct scores: the devkit then reads every true positive's errors
     for sample in nusc.sample:
         if sample["scene_token"] not in scene_tokens:
             continue
@@ -36,7 +37,7 @@ def _results(nusc: NuScenes, scenes: list[str], rng: np.random.Generator | None)
             boxes.append({
                 "sample_token": sample["token"], "translation": translation.tolist(), "size": ann["size"],
                 "rotation": ann["rotation"], "velocity": np.nan_to_num(velocity).tolist(), "detection_name": name,
-                "detection_score": 1.0 if rng is None else float(rng.uniform(0.1, 1.0)),
+                "detection_score": float(order.uniform(0.5, 1.0)) if rng is None else float(rng.uniform(0.1, 1.0)),
                 "attribute_name": attrs[0] if attrs else "",
             })
         results[sample["token"]] = boxes

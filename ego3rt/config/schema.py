@@ -17,9 +17,14 @@ from ego3rt.train.config import EvalConfig, TrainConfig
 
 @dataclass(frozen=True)
 class GridConfig:
-    """The BEV range and the two output resolutions (paper: [-48, 48] m, 0.6 m det, 0.2 m seg)."""
+    """The BEV range and the two output resolutions (paper: [-48, 48] m, 0.6 m det, 0.2 m seg).
 
-    half_extent: float = 48.0
+    ours: [-51, 51] m. The devkit scores vehicles up to 50 m from the ego (pedestrians and cycles
+    40 m, cones and barriers 30 m); a [-48, 48] m grid cannot detect the vehicles 48-50 m ahead,
+    behind or to the sides, which caps the car AP of perfect predictions at ~0.98.
+    """
+
+    half_extent: float = 51.0
     det_resolution: float = 0.6
     seg_resolution: float = 0.2
 
@@ -29,12 +34,12 @@ class GridConfig:
 
     @property
     def det(self) -> BevGrid:
-        """The grid of the BEV features and detection heatmaps (160 x 160 by default)."""
+        """The grid of the BEV features and detection heatmaps (170 x 170 by default)."""
         return BevGrid.square(self.half_extent, self.det_resolution)
 
     @property
     def seg(self) -> BevGrid:
-        """The grid of the map-segmentation targets and outputs (480 x 480 by default)."""
+        """The grid of the map-segmentation targets and outputs (510 x 510 by default)."""
         return BevGrid.square(self.half_extent, self.seg_resolution)
 
     @property

@@ -1,9 +1,11 @@
 # The paper's main detection model (official main config): 1600x900 -> 1500x900 padded to 1504x928,
-# ResNet-101 caffe-style with DCNv2 in stages 3-4, 80 x 256 eyes, 160 x 160 BEV, FFN 1024, 8 BEV blocks.
+# ResNet-101 caffe-style with DCNv2 in stages 3-4, 80 x 256 eyes, 0.6 m BEV, FFN 1024, 8 BEV blocks.
+# Ours: the BEV spans [-51, 51] m (170 x 170) instead of [-48, 48] m (160 x 160), so that it covers the
+# devkit's 50 m detection range (see GridConfig).
 grid:
-  half_extent: 48.0
-  det_resolution: 0.6     # 160 x 160
-  seg_resolution: 0.2     # 480 x 480
+  half_extent: 51.0
+  det_resolution: 0.6     # 170 x 170
+  seg_resolution: 0.2     # 510 x 510
 model:
   embed_dim: 256
   backbone: {name: resnet101, dcn_stages: [3, 4], caffe_stride: true, frozen_stages: 1, norm_eval: true}

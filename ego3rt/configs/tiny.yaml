@@ -1,8 +1,8 @@
 # Tiny CPU preset: trains on a 2-core machine in minutes (not a paper configuration).
 grid:
-  half_extent: 48.0
-  det_resolution: 1.5     # 64 x 64 BEV
-  seg_resolution: 0.75    # 128 x 128 map
+  half_extent: 51.0
+  det_resolution: 1.5     # 68 x 68 BEV
+  seg_resolution: 0.75    # 136 x 136 map
 model:
   embed_dim: 64
   backbone: {name: resnet18, dcn_stages: [], caffe_stride: false, frozen_stages: -1, norm_eval: false}
@@ -44,6 +44,6 @@ train:
   eval_every: 5
   log_every: 5
 
-# 1.5 m cells are wider than the circle-NMS radii: keep only 3x3 local maxima of the heatmap too.
+# 1.5 m cells: objects in neighbouring cells would suppress each other's peaks under the 3x3 local maximum.
 eval:
-  decode: {local_maximum: true}
+  decode: {local_maximum: false}

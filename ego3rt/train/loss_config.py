@@ -51,9 +51,12 @@ class DecodeConfig:
     nms_distance: Literal["squared", "metres"] = "squared"
     max_per_class: int = 83
     # ours, off in the authors' config: keep only heatmap cells that are the maximum of their 3x3
-    # neighbourhood before top-k (CenterNet's peak extraction). Needed on coarse grids, where the
-    # circle-NMS radii are smaller than a cell (tiny preset: 3 m cells).
-    local_maximum: bool = False
+    # neighbourhood before top-k (CenterNet's peak extraction). Without it, the cells around a
+    # peak of a large Gaussian (buses, trailers) survive the circle NMS as false positives ranked
+    # above other objects: the decoded oracle of a synthetic split (tests/test_decode_ceiling.py)
+    # reaches mAP 0.991 at 0.6 m without it, 1.000 with it. On a grid coarser than ~1 m, peaks of
+    # objects in neighbouring cells suppress each other: keep it off there.
+    local_maximum: bool = True
     max_per_sample: int = 500  # the nuScenes submission limit
     moving_speed: float = 0.2  # m/s; above it the default attribute is "moving" / "with rider"
 
