@@ -142,3 +142,13 @@ def test_save_into_an_unwritable_run_directory_is_one_line(tmp_path: Path) -> No
     (tmp_path / "file").write_text("x")
     with pytest.raises(UserError, match=r"file/checkpoints/step_00000001: cannot save the checkpoint \(Not a directory\)"):
         _save(tmp_path / "file", 1, 1.0)
+
+
+def test_a_checkpoint_renamed_into_place_before_the_pointer_moved_is_the_last(tmp_path: Path) -> None:
+    from ego3rt.train.pointers import write_pointer
+
+    first = _save(tmp_path, 1, 1.0)
+    _save(tmp_path, 2, 2.0)
+    write_pointer(tmp_path, "last", first)  # as if killed between the rename and the pointer update
+    assert ckpt.load_for_resume(tmp_path)[1]["step"] == 2
+    assert ckpt.load_checkpoint(tmp_path / "last")[1]["step"] == 2

@@ -87,15 +87,22 @@ def holds_a_run(run_dir: Path) -> list[str]:
     return found
 
 
+def _step(folder: Path) -> int:
+    match = _STEP.fullmatch(folder.name)
+    return int(match.group(1)) if match else -1
+
+
 def last_checkpoint(run_dir: Path) -> Path | None:
-    """``RUN/last`` when it names a complete checkpoint, else the newest complete one (with a warning), else None."""
+    """The newest complete checkpoint of a run: ``RUN/last``, unless a complete checkpoint of a later step
+    exists (the process died between renaming it into place and moving the pointer); without a
+    usable pointer the newest complete checkpoint, with a warning; None when there is none."""
     pointed = read_pointer(run_dir, "last")
-    if pointed is not None:
-        return pointed
     folders = step_folders(run_dir)
+    if pointed is not None and (not folders or _step(pointed) >= _step(folders[-1])):
+        return pointed
     if not folders:
         return None
-    if os.path.lexists(Path(run_dir) / "last"):
+    if pointed is None and os.path.lexists(Path(run_dir) / "last"):
         warnings.warn(f"{Path(run_dir) / 'last'}: does not name a complete checkpoint; using the newest one, "
                       f"{folders[-1]}", stacklevel=2)
     return folders[-1]
