@@ -10,7 +10,7 @@ import torch.nn.functional as F
 
 from ego3rt.classes import CLASS_INDEX, MAP_CLASSES, TASK_GROUPS
 from ego3rt.geometry.grid import BevGrid
-from ego3rt.train import box_coder
+from ego3rt.postprocess import box_coder
 from ego3rt.train.loss_config import LossConfig
 from ego3rt.train.losses import DetectionLoss, SegmentationLoss, gaussian_focal_loss, group_name
 from ego3rt.train.targets import build_targets
@@ -162,7 +162,7 @@ def one_thread():
 
 def test_minimising_the_loss_over_free_head_maps_decodes_to_the_ground_truth(one_thread):
     """Free per-cell parameters trained by DetectionLoss alone end up saying the GT boxes to the decoder."""
-    from ego3rt.train.decode import decode_detections
+    from ego3rt.postprocess.decode import decode_detections
     from ego3rt.train.loss_config import DecodeConfig
 
     boxes, labels, attributes = sample_batch()
@@ -191,3 +191,17 @@ def test_minimising_the_loss_over_free_head_maps_decodes_to_the_ground_truth(one
             torch.testing.assert_close(got.boxes[match[0]], box, atol=0.05, rtol=0.02)
             if attr >= 0:
                 assert got.attributes[match[0]].item() == attr
+
+
+def test_segmentation_positive_weights_scale_the_positive_pixels_only():
+    g = torch.Generator().manual_seed(1)
+    seg = torch.randn(2, 5, 6, 7, generator=g)
+    maps = (torch.rand(2, 5, 6, 7, generator=g) > 0.7).float()
+    pos = (1.0, 3.0, 2.0, 1.0, 5.0)
+    losses = SegmentationLoss(LossConfig(seg_pos_weights=pos))(seg, maps)
+    for c, name in enumerate(MAP_CLASSES):
+        p, t = torch.sigmoid(seg[:, c]), maps[:, c]
+        expected = -(pos[c] * t * torch.log(p) + (1 - t) * torch.log(1 - p)).mean()  # the BCE, positives x pos[c]
+        assert losses[f"seg.{name}"].item() == pytest.approx(expected.item(), rel=1e-5)
+    with pytest.raises(ValueError, match=r"train.loss.seg_pos_weights: expected 5 non-negative numbers"):
+        LossConfig(seg_pos_weights=(1.0, 2.0))

@@ -29,12 +29,19 @@ class LossConfig:
     attribute_weight: float = 0.2
     # one weight per map class, in ego3rt.classes.MAP_CLASSES order (the paper gives no values)
     seg_weights: tuple[float, ...] = (1.0,) * len(MAP_CLASSES)
+    # ours: BCE weight of the positive pixels per map class (torch's pos_weight; 1 = plain BCE).
+    # Thin layers cover a few % of the map; weighting their pixels up moves the probability of
+    # an uncertain positive above the 0.5 threshold that the IoU is measured at.
+    seg_pos_weights: tuple[float, ...] = (1.0,) * len(MAP_CLASSES)
 
     def __post_init__(self) -> None:
         if len(self.code_weights) != 10:
             raise ValueError(f"LossConfig.code_weights: expected 10 numbers, got {len(self.code_weights)}")
-        if len(self.seg_weights) != len(MAP_CLASSES):
-            raise ValueError(f"LossConfig.seg_weights: expected {len(MAP_CLASSES)} numbers, got {len(self.seg_weights)}")
+        for name in ("seg_weights", "seg_pos_weights"):
+            values = getattr(self, name)
+            if len(values) != len(MAP_CLASSES) or min(values) < 0:
+                raise ValueError(f"train.loss.{name}: expected {len(MAP_CLASSES)} non-negative numbers "
+                                 f"({', '.join(MAP_CLASSES)}), got {list(values)}")
         if not 0 < self.gaussian_overlap < 1 or self.min_radius < 0 or self.max_objects < 1:
             raise ValueError(f"LossConfig: expected 0 < gaussian_overlap < 1, min_radius >= 0, max_objects >= 1, got {self}")
 

@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ego3rt.classes import MAP_CLASSES, TASK_GROUPS
-from ego3rt.train import box_coder
+from ego3rt.postprocess import box_coder
 from ego3rt.train.loss_config import LossConfig
 from ego3rt.train.targets import TaskTargets
 
@@ -91,7 +91,8 @@ class SegmentationLoss:
 
     seg: (B, 5, Hs, Ws) logits; maps: (B, 5, Hs, Ws) targets in [0, 1]; valid: optional
     (B, 1, Hs, Ws) weights (0 where the target is unknown, e.g. outside an augmented map).
-    Each class term = weight * mean pixel-wise BCE over the valid pixels.
+    Each class term = weight * mean pixel-wise BCE over the valid pixels, positives weighted by
+    the class's ``seg_pos_weights`` (torch's ``pos_weight``).
     """
 
     def __init__(self, cfg: LossConfig) -> None:
@@ -100,7 +101,8 @@ class SegmentationLoss:
     def __call__(self, seg: Tensor, maps: Tensor, valid: Tensor | None = None) -> dict[str, Tensor]:
         if seg.dim() != 4 or seg.shape[1] != len(MAP_CLASSES) or maps.shape != seg.shape:
             raise ValueError(f"seg, maps: expected equal shapes (B, {len(MAP_CLASSES)}, Hs, Ws), got {tuple(seg.shape)}, {tuple(maps.shape)}")
-        bce = F.binary_cross_entropy_with_logits(seg.float(), maps.float(), reduction="none")  # b c h w
+        pos_weight = seg.new_tensor(self.cfg.seg_pos_weights, dtype=torch.float32)[:, None, None]  # c 1 1
+        bce = F.binary_cross_entropy_with_logits(seg.float(), maps.float(), reduction="none", pos_weight=pos_weight)  # b c h w
         if valid is None:
             per_class = bce.mean(dim=(0, 2, 3))
         else:
