@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ego3rt.classes import TASK_GROUPS  # noqa: E402
 from ego3rt.geometry.grid import BevGrid, warp_bev  # noqa: E402
 from ego3rt.train.augment import BevAugmentation  # noqa: E402
-from ego3rt.train.decode import decode_detections  # noqa: E402
+from ego3rt.postprocess.decode import decode_detections  # noqa: E402
 from ego3rt.train.loss_config import AugmentConfig, DecodeConfig, LossConfig  # noqa: E402
 from ego3rt.train.losses import DetectionLoss  # noqa: E402
 from ego3rt.train.targets import LOCAL_INDEX, TASK_OF_CLASS, build_targets, gaussian_radius  # noqa: E402

@@ -9,9 +9,9 @@ import torch
 
 from ego3rt.classes import ATTRIBUTE_INDEX, CLASS_INDEX, TASK_GROUPS
 from ego3rt.geometry.grid import BevGrid
-from ego3rt.train import box_coder
-from ego3rt.train.attributes import attributes_from_logits, default_attributes
-from ego3rt.train.decode import circle_nms, decode_detections
+from ego3rt.postprocess import box_coder
+from ego3rt.postprocess.attributes import attributes_from_logits, default_attributes
+from ego3rt.postprocess.decode import circle_nms, decode_detections
 from ego3rt.train.loss_config import DecodeConfig
 from ego3rt.train.targets import TASK_OF_CLASS, LOCAL_INDEX
 
@@ -177,7 +177,7 @@ def test_attribute_validity_and_defaults_agree_with_the_devkit():
     from nuscenes.eval.detection.utils import detection_name_to_rel_attributes
 
     from ego3rt.classes import ATTRIBUTES, DETECTION_CLASSES
-    from ego3rt.train.attributes import valid_attributes
+    from ego3rt.postprocess.attributes import valid_attributes
 
     table = valid_attributes()
     labels = torch.arange(len(DETECTION_CLASSES))

@@ -15,7 +15,7 @@ from ego3rt.config import load_run_config, preset_names
 from ego3rt.data.index import load_index
 from ego3rt.eval.detection import evaluate_detection
 from ego3rt.eval.results import ResultsWriter
-from ego3rt.train.decode import decode_detections
+from ego3rt.postprocess.decode import decode_detections
 from ego3rt.train.oracle import distinct_scores, oracle_heads
 
 

@@ -9,7 +9,7 @@ import torch
 
 from ego3rt.classes import CLASS_INDEX, TASK_GROUPS
 from ego3rt.geometry.grid import BevGrid
-from ego3rt.train import box_coder
+from ego3rt.postprocess import box_coder
 from ego3rt.train.loss_config import LossConfig
 from ego3rt.train.targets import build_targets, draw_heatmap, gaussian_radius
 

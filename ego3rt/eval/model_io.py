@@ -52,12 +52,12 @@ def load_run(checkpoint: str | Path, args: Any) -> tuple[nn.Module, Any, dict[st
 
 
 def decoder_for(cfg: Any) -> Decoder:
-    """out.det -> per-sample :class:`ego3rt.train.decode.Detections` (BEV frame), on cfg.grid.det.
+    """out.det -> per-sample :class:`ego3rt.postprocess.decode.Detections` (BEV frame), on cfg.grid.det.
 
     The decode settings are the run config's ``train.decode`` (or ``eval.decode``) section when
     it has one, else the official defaults of :class:`ego3rt.train.loss_config.DecodeConfig`.
     """
-    from ego3rt.train.decode import decode_detections
+    from ego3rt.postprocess.decode import decode_detections
     from ego3rt.train.loss_config import DecodeConfig
 
     settings = getattr(cfg.eval, "decode", None) or getattr(cfg.train, "decode", None) or DecodeConfig()

@@ -3,10 +3,12 @@
 Per task group (the authors' test configuration): sigmoid heatmaps (optionally only their 3x3
 local maxima, ``local_maximum``), the top ``max_candidates``
 (class, cell) pairs of the group, boxes decoded from the regression maps at those cells
-(:func:`ego3rt.train.box_coder.decode`), scores > ``score_threshold``, then for every class
+(:func:`ego3rt.postprocess.box_coder.decode`), scores > ``score_threshold``, then for every class
 of the group a greedy circle NMS with that class's radius and at most ``max_per_class``
 boxes. The groups are merged, sorted by score and cut to ``max_per_sample``. Output in the
-BEV frame; the results writer (``ego3rt.eval``) maps it to the global frame.
+BEV frame; the results writer (``ego3rt.eval``) maps it to the global frame. The top-k runs on the
+heads' device; the candidates then move to the host once per task group, and the detections are
+CPU tensors.
 """
 
 from __future__ import annotations
@@ -20,8 +22,8 @@ from torch import Tensor
 
 from ego3rt.classes import CLASS_INDEX, TASK_GROUPS
 from ego3rt.geometry.grid import BevGrid
-from ego3rt.train import box_coder
-from ego3rt.train.attributes import attributes_from_logits, default_attributes
+from ego3rt.postprocess import box_coder
+from ego3rt.postprocess.attributes import attributes_from_logits, default_attributes
 from ego3rt.train.loss_config import DecodeConfig
 
 
@@ -85,6 +87,9 @@ def decode_detections(det: list[dict[str, Tensor]], grid: BevGrid, cfg: DecodeCo
         boxes = box_coder.decode(cells, box_coder.gather_cells(box_coder.code_maps(head).float(), cell), grid)  # b k 9
         labels = torch.tensor([CLASS_INDEX[name] for name in group], device=heat.device)[local]  # b k
         attr = box_coder.gather_cells(head["attr"], cell) if "attr" in head else None  # b k 8
+        # The candidates go to the host once per group (one transfer from a GPU); the NMS runs there.
+        scores, local, boxes, labels = scores.cpu(), local.cpu(), boxes.cpu(), labels.cpu()
+        attr = None if attr is None else attr.cpu()
         for s in range(b):
             kept = []
             for j, radius in enumerate(radii):

@@ -20,7 +20,7 @@ from torch import Tensor
 from ego3rt.classes import ATTRIBUTES, TASK_GROUPS
 from ego3rt.geometry.boxes import BOX_DIM, L, W
 from ego3rt.geometry.grid import BevGrid
-from ego3rt.train import box_coder
+from ego3rt.postprocess import box_coder
 from ego3rt.train.loss_config import LossConfig
 from ego3rt.train.targets import LOCAL_INDEX, TASK_OF_CLASS, gaussian_radius
 

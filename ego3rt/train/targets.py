@@ -7,7 +7,7 @@ centre cell (ix, iy)::
     heat[iy + j, ix + i] = max(heat, exp(-(i^2 + j^2) / (2 sigma^2)))   for |i|, |j| <= r,
     sigma = (2 r + 1) / 6,  r = max(min_radius, int(gaussian_radius(l / res, w / res, overlap)))
 
-and its 10-number code (:mod:`ego3rt.train.box_coder`) is the regression target read at
+and its 10-number code (:mod:`ego3rt.postprocess.box_coder`) is the regression target read at
 flat cell index ``iy * W + ix``. ``gaussian_radius`` is CornerNet's radius as CenterPoint
 and mmdet3d compute it (including their well-known halving of the quadratic roots).
 """
@@ -22,7 +22,7 @@ from torch import Tensor
 from ego3rt.classes import CLASS_INDEX, DETECTION_CLASSES, TASK_GROUPS
 from ego3rt.geometry.boxes import BOX_DIM, L, W
 from ego3rt.geometry.grid import BevGrid
-from ego3rt.train import box_coder
+from ego3rt.postprocess import box_coder
 from ego3rt.train.loss_config import LossConfig
 
 
