@@ -42,10 +42,16 @@ class Ego3RT(nn.Module):
         self.det_head = DetectionHead(dim, cfg.heads.det_channels, cfg.heads.heatmap_bias, cfg.attr_head) if cfg.det_head else None
         self.seg_head = SegmentationHead(dim, seg_grid.shape, cfg.heads.seg_channels) if cfg.seg_head else None
 
-    def forward(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None = None) -> Ego3RTOutput:
+    def forward(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None = None, check: bool = True) -> Ego3RTOutput:
         """images (B, N, 3, H, W) normalised as the backbone expects; cameras for the same (B, N) and (H, W);
-        bev_from_aug (B, 3, 3) augmented-BEV -> BEV metric transform, or None."""
-        self._check(images, cameras, bev_from_aug)
+        bev_from_aug (B, 3, 3) augmented-BEV -> BEV metric transform, or None.
+
+        check: also validate the camera values (``CameraRig.validate``: finite, rigid, invertible,
+        a valid camera per sample), which reads tensors on the host; callers that validated their
+        cameras once at the boundary (the loader's, ``ego3rt.Predictor``, export) pass False, and the
+        forward is then free of host synchronisation (:mod:`ego3rt.model.graph`). Shapes are always checked.
+        """
+        self._check(images, cameras, bev_from_aug, check)
         features = self.image_features(images, cameras.valid)                   # L x (b n c h_l w_l)
         with full_precision(images.device):  # geometry in fp32, also under autocast
             reference, _, attend = trace_back(self.eyes.positions, cameras)     # b n q 2, b n q
@@ -62,14 +68,15 @@ class Ego3RT(nn.Module):
         det = [{name: at_least_fp32(x) for name, x in task.items()} for task in det]  # fp32, whatever autocast did
         return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=None if seg is None else at_least_fp32(seg))
 
-    def _check(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None) -> None:
+    def _check(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None, values: bool) -> None:
         b, n = cameras.batch_size, cameras.num_cameras
         h, w = cameras.image_size
         if images.dim() != 5 or images.shape != (b, n, 3, h, w):
             raise ValueError(f"images: expected (B, N, 3, H, W) = ({b}, {n}, 3, {h}, {w}) to match cameras, got {tuple(images.shape)}")
         if n > self.cfg.decoder.max_views:
             raise ValueError(f"cameras: expected at most model.decoder.max_views = {self.cfg.decoder.max_views} cameras, got {n}")
-        cameras.validate()
+        if values:
+            cameras.validate()
         if bev_from_aug is not None and bev_from_aug.shape != (b, 3, 3):
             raise ValueError(f"bev_from_aug: expected ({b}, 3, 3), got {tuple(bev_from_aug.shape)}")
 

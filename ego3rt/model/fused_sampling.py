@@ -14,6 +14,11 @@ pass (measured in ``benchmarks/bench_mvaa.py``).
 
 ``group(p)`` comes from ``segments``: consecutive ranges of P that read the same group of maps (in
 MVAA a group is one camera of one sample and a segment its visible (eye, camera) pairs).
+
+In the static formulation without autograd (an exported or compiled inference graph,
+:mod:`ego3rt.model.graph`), segments of one size in group order are sampled as one batch per level
+instead (:func:`_batched_sample_sum`): one ``grid_sample`` per level, not one per (group, level,
+point), and no in-place slice updates; the same sums.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from ego3rt.model.graph import static_shapes
 from ego3rt.precision import at_least_fp32
 
 BILINEAR, ZEROS = 0, 0  # grid_sampler_2d's codes for mode="bilinear", padding_mode="zeros"
@@ -47,11 +53,17 @@ def sample_sum(maps: list[Tensor], grids: Tensor, weights: Tensor, segments: lis
     if [start for start, _, _ in segments] != [0] + stops[:-1] or (stops and stops[-1] != p):
         raise ValueError(f"segments: expected consecutive (start, stop, group) ranges covering 0..{p}, got {segments}")
     weight, bias = projection if projection is not None else (None, None)
+    size = stops[0] if stops else 0
+    uniform = bool(segments) and all(seg == (i * size, (i + 1) * size, i) for i, seg in enumerate(segments))
+    grad = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (grids, weights, weight, bias, *maps))
     # Always in fp32, also under (bf16) autocast on any device: sampling locations and the
     # attention-weighted sums need it. Casting here (not inside the Function) lets autograd cast
     # the gradients back to each input's dtype.
     with torch.autocast(grids.device.type, enabled=False):
         weight, bias = (None, None) if weight is None else (at_least_fp32(weight), at_least_fp32(bias))
+        if uniform and not grad and static_shapes(grids):
+            return _batched_sample_sum([at_least_fp32(f) for f in maps], at_least_fp32(grids), at_least_fp32(weights),
+                                       len(segments), weight, bias, wrap_x)
         return _SampleSum.apply(at_least_fp32(grids), at_least_fp32(weights), tuple(segments), wrap_x, weight, bias,
                                 *[at_least_fp32(f) for f in maps])
 
@@ -63,6 +75,27 @@ def _values(feature: Tensor, heads: int, weight: Tensor | None, bias: Tensor | N
         feature = torch.addmm(bias[:, None], weight, feature.reshape(c, h * w)).view(c, h, w)
     value = feature.reshape(heads, c // heads, h, w)
     return torch.cat([value, value[..., :1]], dim=-1) if wrap_x else value
+
+
+def _batched_sample_sum(maps: list[Tensor], grids: Tensor, weights: Tensor, groups: int, weight: Tensor | None,
+                        bias: Tensor | None, wrap_x: bool) -> Tensor:
+    """:func:`sample_sum` when segment g is the g-th block of P / groups positions and reads group g."""
+    m, p, levels, k, _ = grids.shape
+    size = p // groups
+    out = None
+    for level, feature in enumerate(maps):
+        g, c, h, w = feature.shape
+        if weight is not None:
+            feature = torch.baddbmm(bias[None, :, None].expand(g, -1, -1), weight[None].expand(g, -1, -1), feature.flatten(2))
+        value = feature.reshape(g * m, c // m, h, w)  # (g m) c' h w
+        if wrap_x:
+            value = torch.cat([value, value[..., :1]], dim=-1)
+        grid = grids[:, :, level].reshape(m, g, size, k, 2).transpose(0, 1).reshape(g * m, size, k, 2)  # (g m) s k 2
+        samples = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (g m) c' s k
+        w_level = weights[:, :, level].reshape(m, g, size, k).transpose(0, 1).reshape(g * m, 1, size, k)
+        term = (samples * w_level).sum(-1)  # (g m) c' s
+        out = term if out is None else out + term
+    return out.view(groups, m, -1, size).permute(1, 2, 0, 3).reshape(m, -1, p)  # m c' (g s)
 
 
 class _SampleSum(torch.autograd.Function):

@@ -1,7 +1,9 @@
 """Image feature extractor: backbone -> 1x1 conv + GroupNorm per scale -> deformable encoder.
 
 All valid cameras of the batch are processed as one batch of images (shared weights, no loop
-over cameras); padding cameras are skipped and read as zeros afterwards.
+over cameras); padding cameras are skipped and read as zeros afterwards. In the static
+formulation (:mod:`ego3rt.model.graph`) every camera slot runs and the padding ones are zeroed
+by the valid mask: no boolean-mask indexing, the same values.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from ego3rt.model.backbone import Backbone
 from ego3rt.model.checkpointing import run_layer
 from ego3rt.model.config import BackboneConfig, ImageEncoderConfig
 from ego3rt.model.deformable_attention import DeformableAttention
+from ego3rt.model.graph import static_shapes
 
 
 def sine_position_embedding(height: int, width: int, dim: int, device: torch.device | None = None, temperature: float = 10000.0) -> Tensor:
@@ -67,7 +70,9 @@ class ImageFeatures(nn.Module):
 
     def forward(self, images: Tensor, valid: Tensor) -> list[Tensor]:
         b, n = valid.shape
-        maps = self.backbone(images[valid])  # L x (m c_l h_l w_l), m = valid cameras
+        static = static_shapes(images)
+        # m = every camera slot (static) or the valid cameras only (gathered on the host)
+        maps = self.backbone(images.flatten(0, 1) if static else images[valid])  # L x (m c_l h_l w_l)
         maps = [proj(x) for proj, x in zip(self.projections, maps)]
         shapes = [tuple(x.shape[-2:]) for x in maps]
         tokens = torch.cat([x.flatten(2).transpose(1, 2) for x in maps], 1)  # m t c
@@ -80,8 +85,12 @@ class ImageFeatures(nn.Module):
             tokens = run_layer(layer, self.checkpoint, tokens, pos, reference, shapes)
         out = []
         for t, (h, w) in zip(tokens.split([h * w for h, w in shapes], 1), shapes):
-            full = t.new_zeros(b, n, self.dim, h, w)
-            full[valid] = t.transpose(1, 2).reshape(-1, self.dim, h, w)
+            t = t.transpose(1, 2).reshape(-1, self.dim, h, w)  # m c h w
+            if static:
+                full = torch.where(valid[:, :, None, None, None], t.unflatten(0, (b, n)), 0.0)  # b n c h w, padding zeroed
+            else:
+                full = t.new_zeros(b, n, self.dim, h, w)
+                full[valid] = t
             out.append(full)
         return out
 

@@ -17,6 +17,11 @@ Two implementations with identical results:
   eye's pairs by scatter; results are added back to their eyes.
 * ``dense=True``: the reference, every eye in every view with a masked softmax, sampled with plain
   autograd ``grid_sample`` (:func:`ego3rt.model.sampling.deformable_aggregate`).
+
+The sparse path reads the pair counts on the host (``nonzero``, ``tolist``). Where the forward must
+be a static graph (``torch.compile``, ``torch.export``, any GPU: :mod:`ego3rt.model.graph`) the
+default instead runs the dense formulation through the same fused sampling, one fixed segment of
+Q eyes per camera: no data-dependent shape, the same results (``tests/test_mvaa.py``).
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from ego3rt.model.fused_sampling import sample_sum
+from ego3rt.model.graph import static_shapes
 from ego3rt.model.sampling import deformable_aggregate, offset_bias_pattern
 from ego3rt.precision import at_least_fp32
 
@@ -108,6 +114,8 @@ class MVAA(nn.Module):
         self._check(query, reference, attend, features)
         if dense:
             out = self._dense(query, reference, attend, features)
+        elif static_shapes(query):
+            out = self._static(query, reference, attend, features)
         else:
             out = self._sparse(query, reference, attend, features)
         return self.output_proj(out)
@@ -141,6 +149,21 @@ class MVAA(nn.Module):
         weights = weights.permute(0, 2, 3, 1, 4, 5).reshape(b * n * h, q, l, k)
         out = deformable_aggregate(self._values(features), locations, weights)  # (b n h) c' q
         return out.view(b, n, c, q).sum(1).transpose(1, 2)
+
+    def _static(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
+        """The dense formulation through the fused sampling: every (sample, camera) is one segment of Q eyes."""
+        b, q, c = query.shape
+        n = attend.shape[1]
+        h, l, k = self.heads, self.scales, self.points
+        locations = self.dense_locations(query, reference, attend, features)  # b q n h l k 2
+        weights = self.dense_weights(query, attend)  # b q n h l k, 0 outside the attended views
+        grids = (2 * locations - 1).permute(3, 0, 2, 1, 4, 5, 6).reshape(h, b * n * q, l, k, 2)  # h (b n q) l k 2
+        weights = weights.permute(3, 0, 2, 1, 4, 5).reshape(h, b * n * q, l, k)  # h (b n q) l k
+        segments = [(i * q, (i + 1) * q, i) for i in range(b * n)]  # camera i of the (b n) maps
+        maps = [f.reshape(b * n, c, *f.shape[-2:]) for f in features]  # (b n) c h_l w_l
+        projection = (self.value_proj.weight, self.value_proj.bias)
+        sampled = sample_sum(maps, grids, weights, segments, projection)  # h c' (b n q)
+        return sampled.reshape(c, b, n, q).sum(2).permute(1, 2, 0)  # b q c
 
     def pairs(self, attend: Tensor) -> Tensor:
         """(P, 3) long (b, n, q) of every attended pair, sorted by (n, b, q): each view's and each camera's pairs are contiguous."""
