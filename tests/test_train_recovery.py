@@ -112,3 +112,12 @@ def test_init_from_weights_of_other_shapes_names_them(tmp_path: Path) -> None:
     assert "backbone.weight is (8, 4) in the checkpoint, (16, 4) in the model" in message and "\n" not in message
     with pytest.raises(UserError, match=r"train.init_from: .*nowhere: checkpoint not found"):
         train(standin_config(epochs=1, init_from=str(tmp_path / "nowhere")), tmp_path / "run2", parts=standin_parts())
+
+
+def test_a_run_that_failed_before_its_first_checkpoint_can_be_started_again(tmp_path: Path) -> None:
+    cfg = standin_config(epochs=1, eval_every=0)
+    with pytest.raises(RuntimeError, match="killed"):
+        train(cfg, tmp_path, parts=standin_parts(losses_fn=_crash_after(3)))
+    assert (tmp_path / "log.jsonl").is_file() and not (tmp_path / "checkpoints").exists()
+    train(cfg, tmp_path, parts=standin_parts())
+    assert load_checkpoint(tmp_path / "last")[1]["step"] == 8

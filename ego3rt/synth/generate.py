@@ -109,7 +109,7 @@ def _write_scene(world: SynthWorld, tables: Tables, root: Path, scene: int, cal_
                                     rng_for(cfg, STREAM_LIDAR, scene, k))
         filename = f"samples/LIDAR_TOP/{logfile}__LIDAR_TOP__{ts}.pcd.bin"
         (root / filename).parent.mkdir(parents=True, exist_ok=True)
-        points.tofile(root / filename)
+        (root / filename).write_bytes(points.tobytes())  # not tofile: a full disk is then an OSError with its cause
         sample_data(k, rig.lidar, filename, "pcd", 0, 0)
     for chain in chains.values():
         tables.link("sample_data", chain)

@@ -76,13 +76,14 @@ def write_pointer(run_dir: Path, name: str, target: Path) -> None:
 
 
 def holds_a_run(run_dir: Path) -> list[str]:
-    """What of a training run ``run_dir`` holds already (checkpoints, pointers, log); empty when nothing."""
+    """What of a training run ``run_dir`` holds (checkpoints, pointers, and then its log); empty when no
+    checkpoint or pointer is there (a run that failed before its first checkpoint may be started again)."""
     run_dir = Path(run_dir)
     found = [name for name in POINTERS if os.path.lexists(run_dir / name)]
     root = run_dir / "checkpoints"
     if root.is_dir() and any(_STEP.fullmatch(p.name) for p in root.iterdir()):
         found.insert(0, "checkpoints/")
-    if (run_dir / "log.jsonl").exists():
+    if found and (run_dir / "log.jsonl").exists():
         found.append("log.jsonl")
     return found
 

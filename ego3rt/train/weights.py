@@ -31,9 +31,9 @@ def weight_mismatches(model: nn.Module, weights: dict[str, torch.Tensor], allow_
     Shapes first (the usual consequence of a changed config), then weights the model lacks,
     then (unless ``allow_missing``) model weights the checkpoint lacks.
     """
-    own = model.state_dict()
-    shapes = [k for k, v in weights.items() if k in own and tuple(v.shape) != tuple(own[k].shape)]
-    unexpected = [k for k in weights if k not in own]
+    own = model.state_dict()  # in the model's order: the first mismatch named is the first the forward meets
+    shapes = [k for k in own if k in weights and tuple(weights[k].shape) != tuple(own[k].shape)]
+    unexpected = sorted(k for k in weights if k not in own)
     missing = [] if allow_missing else [k for k in own if k not in weights]
     problems = []
     if shapes:

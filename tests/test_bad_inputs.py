@@ -1,0 +1,435 @@
+"""Every command, fed bad input through a real `python -m ego3rt` process: one line on stderr, exit 2, nothing lost.
+
+Each case runs in its own folder (the working directory of the process) and asserts: the exit
+code (2; 130 for Ctrl-C), exactly one line on stderr that names the file, key or argument,
+no traceback, and that nothing was half-written or lost: the case folder, the shared world and
+the shared checkpoint are byte for byte as before (only ``allowed`` paths may appear, and no
+temporary file). A representative case per command runs in the fast suite, the others with
+``-m slow`` (each process imports torch: a few seconds apiece).
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from tests.fs_helpers import file_size_limit, unwritable
+
+ROOT = Path(__file__).resolve().parents[1]
+CAMERAS = "data.cameras=[CAM_FRONT, CAM_BACK]"
+SMALL = [CAMERAS, "data.resize_hw=[56, 100]"]
+TRAIN = ["--config", "tiny", *[a for s in [*SMALL, "train.progress=false", "train.max_steps=1", "train.eval_every=0",
+                                           "train.workers=0", "train.precision=fp32"] for a in ("--set", s)]]
+TEMPORARY = ("*.tmp-*", ".tmp-*", "*.partial-*", "*.old-*", ".ego3rt-write-test-*", ".*.json.*")
+
+
+@dataclass
+class Env:
+    world: Path  # shared, never changed
+    ckpt: Path  # shared run directory with one (untrained) checkpoint, never changed
+    case: Path  # this case's folder and working directory
+    cache: Path  # $EGO3RT_CACHE of the processes
+
+    def fill(self, text: str) -> str:
+        return text.format(w=self.world, c=self.ckpt, d=self.case)
+
+
+@dataclass(frozen=True)
+class Case:
+    id: str
+    argv: tuple[str, ...]  # {w}: the world, {c}: the checkpoint's run, {d}: the case folder
+    named: str  # in the one stderr line
+    setup: Callable[[Env], None] | None = None
+    code: int = 2
+    allowed: tuple[str, ...] = ()  # globs (relative to the case folder) of what may appear
+    check: Callable[[Env], None] | None = None  # more about what must hold afterwards
+    limit_bytes: int | None = None  # largest file the process may write (a full disk)
+    fast: bool = False
+
+
+# ----------------------------------------------------------------------------- setups
+def world_copy(env: Env) -> Path:
+    shutil.copytree(env.world, env.case / "w", ignore=shutil.ignore_patterns(".ego3rt_cache"))
+    return env.case / "w"
+
+
+def ckpt_copy(env: Env) -> Path:
+    shutil.copytree(env.ckpt, env.case / "c")
+    return env.case / "c"
+
+
+def _edit_rows(path: Path, edit: Callable[[list[dict]], None]) -> None:
+    rows = json.loads(path.read_text())
+    edit(rows)
+    path.write_text(json.dumps(rows))
+
+
+def _first_image(root: Path, split_scene: str = "synth-0000") -> Path:
+    return sorted((root / "samples" / "CAM_FRONT").glob(f"*{split_scene}__*.jpg"))[0]
+
+
+def bad_table_json(env: Env) -> None:
+    (world_copy(env) / "v1.0-synth" / "scene.json").write_text('[{"token": ')
+
+
+def unknown_log_token(env: Env) -> None:
+    _edit_rows(world_copy(env) / "v1.0-synth" / "scene.json", lambda rows: rows[0].update(log_token="nope"))
+
+
+def missing_table(env: Env) -> None:
+    (world_copy(env) / "v1.0-synth" / "ego_pose.json").unlink()
+
+
+def truncated_jpeg(env: Env) -> None:
+    path = _first_image(world_copy(env))
+    path.write_bytes(path.read_bytes()[:3000])
+
+
+def _break_scan(path: Path) -> None:
+    """Header and end marker intact, the scan unreadable (its first component is not the frame's): found only by decoding."""
+    data = bytearray(path.read_bytes())
+    scan = data.find(b"\xff\xda")
+    data[scan + 5] = 0x09
+    path.write_bytes(bytes(data))
+
+
+def corrupt_val_image_data(env: Env) -> None:
+    _break_scan(_first_image(world_copy(env), "synth-0001"))
+
+
+def corrupt_train_image_data(env: Env) -> None:
+    _break_scan(_first_image(world_copy(env), "synth-0000"))
+
+
+def a_file(env: Env) -> None:
+    (env.case / "file").write_text("not a folder")
+
+
+def user_folder(env: Env) -> None:
+    (env.case / "mine").mkdir()
+    (env.case / "mine" / "thesis.tex").write_text("years of work")
+
+
+def results_folder(env: Env) -> None:
+    (env.case / "results").mkdir()
+
+
+def bad_yaml(env: Env) -> None:
+    (env.case / "bad.yaml").write_text("train: [1, 2\n")
+
+
+def bad_results(env: Env) -> None:
+    (env.case / "results.json").write_text('{"meta": {}, "results": ')
+
+
+def random_bytes_in_weights(env: Env) -> None:
+    folder = next((ckpt_copy(env) / "checkpoints").iterdir())
+    data = bytearray((folder / "model.safetensors").read_bytes())
+    data[len(data) // 2:len(data) // 2 + 4096] = os.urandom(4096)
+    (folder / "model.safetensors").write_bytes(bytes(data))
+
+
+def nan_weights(env: Env) -> None:
+    """NaN in the weights with a matching checksum (as if trained into NaN by another tool)."""
+    from safetensors.torch import load, save
+
+    folder = next((ckpt_copy(env) / "checkpoints").iterdir())
+    weights = load((folder / "model.safetensors").read_bytes())
+    key = sorted(k for k, v in weights.items() if v.is_floating_point())[0]
+    weights[key].view(-1)[0] = float("nan")
+    data = save(weights, metadata={"format": "ego3rt-checkpoint"})
+    (folder / "model.safetensors").write_bytes(data)
+    marker = json.loads((folder / "ego3rt.json").read_text())
+    marker["files"]["model.safetensors"] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+    (folder / "ego3rt.json").write_text(json.dumps(marker))
+
+
+def edited_config(env: Env) -> None:
+    folder = next((ckpt_copy(env) / "checkpoints").iterdir())
+    text = (folder / "config.yaml").read_text()
+    assert "det_channels: 16" in text
+    (folder / "config.yaml").write_text(text.replace("det_channels: 16", "det_channels: 32"))
+
+
+def empty_run(env: Env) -> None:
+    (env.case / "run").mkdir()
+
+
+def immutable(env: Env) -> None:
+    (env.case / "ro").mkdir()
+
+
+def world_cwd(env: Env) -> None:
+    world_copy(env)
+
+
+# ----------------------------------------------------------------------------- checks after the run
+def eval_checkpoint_kept(env: Env) -> None:
+    from ego3rt.train.checkpoint import load_checkpoint
+
+    _, state = load_checkpoint(env.case / "run", prefer="last", with_train_state=False)
+    assert state["step"] == 2 and state["evaluation"] == "pending"  # the epoch's training is not lost
+
+
+def nothing_in(relative: str) -> Callable[[Env], None]:
+    def check(env: Env) -> None:
+        assert not (env.case / relative).exists() or not any((env.case / relative).iterdir()), relative
+    return check
+
+
+CASES = [
+    # config
+    Case("config-unknown-key", ("config", "--set", "grid.half_extnt=3"), "unknown config key 'grid.half_extnt'", fast=True),
+    Case("config-lr-inf", ("config", "--set", "train.lr=inf"), "config key 'train.lr': expected a finite number"),
+    Case("config-heads", ("config", "--config", "tiny", "--set", "model.image_encoder.heads=3"), "model.image_encoder.heads"),
+    Case("config-zero-layers", ("config", "--set", "model.decoder.num_layers=0"), "model.decoder.num_layers"),
+    Case("config-dropout", ("config", "--set", "model.decoder.dropout=1.5"), "model.decoder.dropout"),
+    Case("config-eval-batch", ("config", "--set", "eval.batch_size=0"), "eval.batch_size"),
+    Case("config-weight-decay", ("config", "--set", "train.weight_decay=-1"), "train.weight_decay"),
+    Case("config-preset", ("config", "--config", "nope"), "unknown preset 'nope'"),
+    Case("config-yaml", ("config", "--config", "{d}/bad.yaml"), "bad.yaml: not valid YAML", bad_yaml),
+    Case("config-set-syntax", ("config", "--set", "train.lr"), "--set 'train.lr': expected KEY=VALUE"),
+    Case("config-argparse", ("config", "--bogus"), "unrecognized arguments: --bogus", fast=True),
+    # synth
+    Case("synth-scenes", ("synth", "--out", "{d}/w", "--scenes", "0"), "--scenes: expected a positive integer", fast=True),
+    Case("synth-scenes-text", ("synth", "--out", "{d}/w", "--scenes", "two"), "argument --scenes: invalid int value"),
+    Case("synth-out-file", ("synth", "--preset", "tiny", "--out", "{d}/file"), "--out {d}/file: exists and is not a directory", a_file),
+    Case("synth-overwrite-user-folder", ("synth", "--preset", "tiny", "--out", "{d}/mine", "--overwrite"),
+         "replaces only a folder written by `ego3rt synth`", user_folder),
+    Case("synth-under-file", ("synth", "--preset", "tiny", "--out", "{d}/file/w"), "is a file, not a folder", a_file),
+    Case("synth-read-only", ("synth", "--preset", "tiny", "--out", "{d}/ro/w"), "--out {d}/ro/w: cannot write in", immutable),
+    Case("synth-out-dot", ("synth", "--preset", "tiny", "--out", ".", "--overwrite"), "--out .: is the current folder",
+         world_cwd),
+    Case("synth-rig", ("synth", "--out", "{d}/w", "--rig", "{d}/rig.json"), "--rig"),
+    Case("synth-image-size", ("synth", "--out", "{d}/w", "--image-size", "4", "4"), "--image-size"),
+    Case("synth-seed", ("synth", "--out", "{d}/w", "--seed", "-1"), "config key 'seed': expected an integer >= 0"),
+    Case("synth-preview-folder", ("synth", "--preset", "tiny", "--out", "{d}/w", "--preview", "{d}/mine"),
+         "--preview {d}/mine: is a folder", user_folder),
+    Case("synth-disk-full", ("synth", "--preset", "tiny", "--out", "{d}/w"), "{d}/w: cannot write the dataset (File too large)",
+         limit_bytes=60_000),
+    # index
+    Case("index-data-missing", ("index", "--data", "{d}/nowhere", "--config", "tiny"), "{d}/nowhere/v1.0-synth: no such folder",
+         fast=True),
+    Case("index-workers", ("index", "--data", "{w}", "--workers", "-1"), "argument --workers: expected an integer >= 0"),
+    Case("index-bad-json", ("index", "--data", "{d}/w", "--config", "tiny"), "scene.json: not valid JSON", bad_table_json),
+    Case("index-log-token", ("index", "--data", "{d}/w", "--config", "tiny"), "has log_token 'nope', which is not in log.json",
+         unknown_log_token),
+    Case("index-missing-table", ("index", "--data", "{d}/w", "--config", "tiny"), "ego_pose.json: missing table file",
+         missing_table),
+    Case("index-truncated-jpeg", ("index", "--data", "{d}/w", "--config", "tiny"), "truncated image", truncated_jpeg),
+    Case("index-split", ("index", "--data", "{w}", "--config", "tiny", "--split", "nope"), "no split 'nope'"),
+    # train, refused before any training
+    Case("train-out-empty", ("train", *TRAIN, "--data", "{w}", "--out", ""), "--out: expected a path, got an empty one",
+         fast=True),
+    Case("train-out-file", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/file"), "--out {d}/file: exists and is not a folder",
+         a_file),
+    Case("train-out-read-only", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/ro/run"), "cannot write in", immutable),
+    Case("train-holds-a-run", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/c"), "already holds a run", ckpt_copy),
+    Case("train-nothing-to-resume", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--resume"), "nothing to resume",
+         empty_run),
+    Case("train-data-missing", ("train", *TRAIN, "--data", "{d}/nowhere", "--out", "{d}/run"), "--data {d}/nowhere: not a directory"),
+    Case("train-val-split", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--set", "train.eval_every=1",
+                             "--set", "data.val_split=nope"), "data.val_split nope: not a split of"),
+    Case("train-init-from-shapes", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--set", "train.init_from={c}",
+                                    "--set", "model.heads.det_channels=32"),
+         "weights do not fit the model of the config: 221 shape(s) differ: det_head.shared.0.weight is (16, 64, 3, 3)"),
+    Case("train-resume-other-config", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/c", "--resume", "--set", "train.lr=0.5"),
+         "train.lr: 0.5 here, 0.001 in the checkpoint", ckpt_copy),
+    # eval
+    Case("eval-neither", ("eval", "--data", "{w}", "--split", "synth_val"), "give exactly one of --checkpoint", fast=True),
+    Case("eval-split", ("eval", "--checkpoint", "{c}", "--data", "{w}", "--split", "nope"), "--split nope: not a split of"),
+    Case("eval-results-json", ("eval", "--results", "{d}/results.json", "--data", "{w}", "--split", "synth_val"),
+         "results.json: not a JSON file", bad_results),
+    Case("eval-out-file", ("eval", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/file"), "--out {d}/file: exists and is not a folder",
+         a_file),
+    Case("eval-random-bytes", ("eval", "--checkpoint", "{d}/c", "--data", "{w}", "--out", "{d}/e"),
+         "model.safetensors: corrupted", random_bytes_in_weights, fast=True),
+    Case("eval-edited-config", ("eval", "--checkpoint", "{d}/c", "--data", "{w}", "--out", "{d}/e"),
+         "weights do not fit the model of the config: 221 shape(s) differ: det_head.shared.0.weight is (16, 64, 3, 3) in the "
+         "checkpoint, (32, 64, 3, 3) in the model", edited_config),
+    Case("eval-not-a-checkpoint", ("eval", "--checkpoint", "{d}/mine", "--data", "{w}"), "not an ego3rt checkpoint", user_folder),
+    Case("eval-batch-size", ("eval", "--checkpoint", "{c}", "--data", "{w}", "--batch-size", "0"),
+         "argument --batch-size: expected a positive integer"),
+    # predict
+    Case("predict-out-folder", ("predict", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/results"),
+         "--out {d}/results: is a folder", results_folder, fast=True),
+    Case("predict-out-under-file", ("predict", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/file/r.json"),
+         "is a file, not a folder", a_file),
+    Case("predict-out-read-only", ("predict", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/ro/r.json"),
+         "cannot write in", immutable),
+    Case("predict-workers", ("predict", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/r.json", "--workers", "-1"),
+         "argument --workers: expected an integer >= 0"),
+    Case("predict-nan-weights", ("predict", "--checkpoint", "{d}/c", "--data", "{w}", "--out", "{d}/r.json"),
+         "holds NaN or infinite values", nan_weights),
+    # visualize
+    Case("visualize-out-file", ("visualize", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/file"),
+         "--out {d}/file: exists and is not a folder", a_file, fast=True),
+    Case("visualize-index", ("visualize", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/p", "--index", "99"),
+         "--index 99: expected 0..3"),
+    Case("visualize-threshold", ("visualize", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/p", "--score-threshold", "2"),
+         "--score-threshold: expected a score in [0, 1]"),
+    Case("visualize-sample", ("visualize", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/p", "--sample", "nope"),
+         "--sample nope: not a sample of split synth_val"),
+    # demo
+    Case("demo-out-file", ("demo", "--out", "{d}/file"), "--out {d}/file: exists and is not a folder", a_file, fast=True),
+    Case("demo-config", ("demo", "--out", "{d}/demo", "--set", "train.lr=-1"), "config key 'train.lr'"),
+    Case("demo-world", ("demo", "--out", "{d}/demo", "--world-set", "scenes=0"), "config key 'scenes'"),
+]
+
+# Cases that train or run the model before failing: slow on any machine.
+SLOW_CASES = [
+    Case("train-corrupt-image-in-a-worker", ("train", *TRAIN, "--data", "{d}/w", "--out", "{d}/run", "--set", "train.workers=1"),
+         "corrupt image", corrupt_train_image_data, allowed=("run", "run/log.jsonl", "run/tensorboard", "run/tensorboard/*"),
+         check=nothing_in("run/checkpoints")),
+    Case("train-failing-evaluation-keeps-the-epoch",
+         ("train", *TRAIN, "--data", "{d}/w", "--out", "{d}/run", "--set", "train.max_steps=2", "--set", "train.eval_every=1",
+          "--set", "train.batch_size=2", "--set", "train.workers=1"),
+         "corrupt image", corrupt_val_image_data, allowed=("run", "run/*", "run/**"), check=eval_checkpoint_kept),
+    Case("train-disk-full-at-the-checkpoint", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run"),
+         "cannot save the checkpoint (File too large); the previous checkpoints are kept",
+         allowed=("run", "run/log.jsonl", "run/tensorboard", "run/tensorboard/*", "run/checkpoints"),
+         limit_bytes=8_000_000, check=nothing_in("run/checkpoints")),
+    Case("predict-corrupt-image-in-a-worker", ("predict", "--checkpoint", "{c}", "--data", "{d}/w", "--out", "{d}/r.json",
+                                               "--workers", "1"), "corrupt image", corrupt_val_image_data),
+]
+
+
+# ----------------------------------------------------------------------------- machinery
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    """(world, checkpoint run directory, index cache): a tiny world and an untrained tiny checkpoint on it."""
+    import torch
+
+    from ego3rt.config import load_run_config
+    from ego3rt.data.index import load_index
+    from ego3rt.model import build_model
+    from ego3rt.synth import generate, load_synth_config
+    from ego3rt.train.checkpoint import save_checkpoint
+
+    base = tmp_path_factory.mktemp("bad_inputs")
+    world = generate(base / "world", load_synth_config("tiny")).dataroot
+    cache = base / "cache"
+    cfg = load_run_config("tiny", [f"data.dataroot={world}", *SMALL, "train.workers=0", "train.progress=false",
+                                   "train.precision=fp32", "eval.precision=fp32"])
+    torch.manual_seed(0)
+    save_checkpoint(base / "ckpt", build_model(cfg).state_dict(), {}, cfg, step=0, epoch=0, best=True)
+    cached = load_run_config("tiny", [f"data.dataroot={world}", *SMALL, f"data.cache_dir={cache}"])
+    for split in ("synth_train", "synth_val"):
+        load_index(cached, split)
+    return world, base / "ckpt", cache
+
+
+def snapshot(*roots: Path) -> dict[str, str]:
+    """relative path (prefixed by its root's name) -> sha256 of a file, 'dir' for a folder; the index cache left out."""
+    out = {}
+    for root in roots:
+        for path in sorted(root.rglob("*")):
+            if ".ego3rt_cache" in path.parts:
+                continue
+            key = f"{root.name}/{path.relative_to(root)}"
+            out[key] = "dir" if path.is_dir() and not path.is_symlink() else hashlib.sha256(path.read_bytes()).hexdigest()
+    return out
+
+
+def _temporary(names: list[str]) -> list[str]:
+    return [n for n in names if any(fnmatch.fnmatch(Path(n).name, pattern) for pattern in TEMPORARY)]
+
+
+def run_case(case: Case, shared, tmp_path: Path) -> None:
+    world, ckpt, cache = shared
+    env = Env(world, ckpt, tmp_path / "case", cache)
+    env.case.mkdir()
+    if case.setup is not None:
+        case.setup(env)
+    cwd = env.case / "w" if case.setup is world_cwd else env.case
+    before_shared, before = snapshot(world, ckpt), snapshot(env.case)
+    argv = [env.fill(a) for a in case.argv]
+    process_env = {**os.environ, "EGO3RT_CACHE": str(cache), "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    process_env.pop("EGO3RT_DEBUG", None)
+    preexec = file_size_limit(case.limit_bytes) if case.limit_bytes else None
+    if case.setup is immutable:
+        with unwritable(env.case / "ro"):
+            done = subprocess.run([sys.executable, "-m", "ego3rt", *argv], cwd=cwd, env=process_env, capture_output=True,
+                                  text=True, timeout=600, preexec_fn=preexec)
+    else:
+        done = subprocess.run([sys.executable, "-m", "ego3rt", *argv], cwd=cwd, env=process_env, capture_output=True,
+                              text=True, timeout=600, preexec_fn=preexec)
+    lines = done.stderr.splitlines()
+    assert done.returncode == case.code, done.stderr[-3000:]
+    assert len(lines) == 1, done.stderr[-3000:]
+    assert lines[0].startswith("error: ") and "Traceback" not in done.stderr and "internal error" not in lines[0]
+    assert env.fill(case.named) in lines[0], lines[0]
+    after = snapshot(env.case)
+    changed = sorted(k for k in before if after.get(k) != before[k])
+    new = sorted(k for k in after.keys() - before.keys())
+    unexpected = [k for k in new if not any(fnmatch.fnmatch(k, f"case/{glob}") for glob in case.allowed)]
+    assert not changed, f"inputs changed: {changed}"
+    assert not unexpected, f"written although the command failed: {unexpected}"
+    assert not _temporary(new), f"temporary files left: {_temporary(new)}"
+    assert snapshot(world, ckpt) == before_shared, "the shared world or checkpoint changed"
+    leftovers = _temporary([str(p) for p in cache.rglob("*")]) + _temporary([str(p) for p in env.case.parent.iterdir()])
+    assert not leftovers, leftovers
+    if case.check is not None:
+        case.check(env)
+
+
+def _params(cases: list[Case], slow: bool = False):
+    return [pytest.param(c, id=c.id, marks=() if (c.fast and not slow) else pytest.mark.slow) for c in cases]
+
+
+def test_the_table_is_large_and_covers_every_command() -> None:
+    from ego3rt.cli import COMMANDS
+
+    cases = CASES + SLOW_CASES
+    assert len({c.id for c in cases}) == len(cases) >= 40
+    assert {c.argv[0] for c in cases} == set(COMMANDS)
+    assert {c.argv[0] for c in cases if c.fast} == set(COMMANDS)
+
+
+@pytest.mark.parametrize("case", _params(CASES))
+def test_bad_input_is_one_line_exit_2_and_nothing_lost(case: Case, shared, tmp_path: Path) -> None:
+    run_case(case, shared, tmp_path)
+
+
+@pytest.mark.parametrize("case", _params(SLOW_CASES, slow=True))
+def test_bad_input_found_while_running_is_one_line_and_nothing_lost(case: Case, shared, tmp_path: Path) -> None:
+    run_case(case, shared, tmp_path)
+
+
+@pytest.mark.parametrize("command", ["synth", pytest.param("train", marks=pytest.mark.slow)])
+def test_ctrl_c_is_one_line_exit_130_and_leaves_no_temporary_files(command: str, shared, tmp_path: Path) -> None:
+    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it (the workers get it too)."""
+    world, _, cache = shared
+    if command == "synth":
+        argv = ["synth", "--preset", "tiny", "--out", str(tmp_path / "w"), "--scenes", "6", "--set", "workers=2"]
+        started = lambda: any(p.name.startswith(".w.partial-") for p in tmp_path.iterdir())  # noqa: E731
+    else:
+        argv = ["train", *TRAIN, "--data", str(world), "--out", str(tmp_path / "run"), "--set", "train.max_steps=50",
+                "--set", "train.workers=1", "--set", "train.log_every=1"]
+        started = lambda: (tmp_path / "run" / "log.jsonl").is_file() and (tmp_path / "run" / "log.jsonl").stat().st_size  # noqa: E731
+    env = {**os.environ, "EGO3RT_CACHE": str(cache), "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    process = subprocess.Popen([sys.executable, "-m", "ego3rt", *argv], cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while not started():
+        assert process.poll() is None, process.stderr.read()
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGINT)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 130 and err == "error: interrupted\n", err[-3000:]
+    assert not _temporary([str(p) for p in tmp_path.rglob("*")])
+    if command == "synth":
+        assert sorted(p.name for p in tmp_path.iterdir()) == []
