@@ -220,8 +220,9 @@ CASES = [
     Case("synth-disk-full", ("synth", "--preset", "tiny", "--out", "{d}/w"), "{d}/w: cannot write the dataset (File too large)",
          limit_bytes=60_000),
     # index
-    Case("index-data-missing", ("index", "--data", "{d}/nowhere", "--config", "tiny"), "{d}/nowhere/v1.0-synth: no such folder",
+    Case("index-data-missing", ("index", "--data", "{d}/nowhere", "--config", "tiny"), "--data {d}/nowhere: not a directory",
          fast=True),
+    Case("index-version", ("index", "--data", "{w}", "--config", "tiny", "--set", "data.version=v9"), "{w}/v9: no such folder"),
     Case("index-workers", ("index", "--data", "{w}", "--workers", "-1"), "argument --workers: expected an integer >= 0"),
     Case("index-bad-json", ("index", "--data", "{d}/w", "--config", "tiny"), "scene.json: not valid JSON", bad_table_json),
     Case("index-log-token", ("index", "--data", "{d}/w", "--config", "tiny"), "has log_token 'nope', which is not in log.json",
@@ -245,6 +246,10 @@ CASES = [
     Case("train-init-from-shapes", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--set", "train.init_from={c}",
                                     "--set", "model.heads.det_channels=32"),
          "weights do not fit the model of the config: 221 shape(s) differ: det_head.shared.0.weight is (16, 64, 3, 3)"),
+    Case("train-crop-with-the-progress-bar", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--set", "train.progress=true",
+                                              "--set", "data.resize_hw=null", "--set", "data.crop_hw=[200, 200]"),
+         "data.crop_hw: [200, 200] is larger than the resized image", allowed=("run", "run/log.jsonl", "run/tensorboard",
+                                                                                   "run/tensorboard/*")),
     Case("train-resume-other-config", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/c", "--resume", "--set", "train.lr=0.5"),
          "train.lr: 0.5 here, 0.001 in the checkpoint", ckpt_copy),
     # eval

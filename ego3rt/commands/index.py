@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from ego3rt.commands.arguments import non_negative_int
 from ego3rt.commands.config import add_config_arguments
@@ -29,7 +30,13 @@ def run(args: argparse.Namespace) -> int:
     from ego3rt.data.index import load_index
 
     extra = [f"data.index_workers={args.workers}"] if args.workers is not None else []
-    cfg = load_run_config(args.config, [*args.overrides, f"data.dataroot={args.data}", *extra])
+    overrides = [*args.overrides, f"data.dataroot={args.data}", *extra]
+    cfg = load_run_config(args.config, overrides)
+    chosen = any(item.strip().startswith("data.version=") for item in args.overrides)
+    if not chosen and not (Path(args.data) / cfg.data.version).is_dir():  # e.g. a synthetic world's v1.0-synth
+        from ego3rt.eval.devkit import guess_version
+
+        cfg = load_run_config(args.config, [*overrides, f"data.version={guess_version(args.data)}"])
     splits = args.split or [cfg.data.train_split, cfg.data.val_split]
     for split in splits:
         index = load_index(cfg, split, skip_bad=args.skip_bad or cfg.data.skip_bad, rebuild=args.rebuild)

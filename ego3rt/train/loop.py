@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import math
 import random
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -138,13 +139,18 @@ class _Trainer:
         info = self.info
         self.logger = RunLogger(self.run_dir, info.is_main, resume_step=self.step if saved else None)
         self.last_path: Path | None = saved["path"] if saved else None
-        bar = tqdm(total=self.total_steps, initial=self.step, disable=not (info.is_main and self.tc.progress),
-                   desc="train", unit="step", dynamic_ncols=True)
+        # The bar only where someone watches it (a terminal), so that a failure reads as one line anywhere.
+        shown = info.is_main and self.tc.progress and sys.stderr.isatty()
+        bar = tqdm(total=self.total_steps, initial=self.step, disable=not shown, desc="train", unit="step",
+                   dynamic_ncols=True)
         try:
             if saved is not None and saved["evaluation"] == "pending" and self._evaluates():
                 self._evaluate(self.epoch - 1)  # saved, then stopped during (or before) its evaluation
             while self.step < self.total_steps:
                 self._run_epoch(bar)
+        except BaseException:
+            bar.leave = False  # cleared: the error is the last thing on the screen
+            raise
         finally:
             bar.close()
             self.logger.close()
