@@ -26,7 +26,8 @@ class Sample:
     images: (N, 3, H, W) float32 normalised; cameras: CameraRig with B = 1 (ego_from_cam in the
     BEV frame); boxes (M, 9) float32 BEV frame (NaN velocity where the devkit has none);
     labels (M,) long; attributes (M,) long (-1: none); maps (5, Hs, Ws) float32 or None;
-    sample_token; global_from_bev (4, 4) float64; camera_names [N].
+    sample_token; global_from_bev (4, 4) float64; camera_names [N], the channel of each camera slot
+    (a missing camera's slot too, see ``NuScenesDataset(allow_missing_cameras=True)``; ``cameras.valid`` says which are real).
     """
 
     images: Tensor
@@ -50,7 +51,7 @@ class Batch:
     cameras: CameraRig (B, N), ``valid`` marks the real cameras; boxes / labels / attributes:
     lists of (M_b, 9) / (M_b,) / (M_b,); maps: (B, 5, Hs, Ws) float32 in {0, 1} on cfg.grid.seg,
     indexed [iy, ix], or None; sample_tokens [B]; global_from_bev (B, 4, 4) float64;
-    camera_names [B][N_b] (only the real cameras).
+    camera_names [B][N_b] (each sample's slots; the padding cameras added by ``collate`` are not named).
     """
 
     images: Tensor

@@ -27,16 +27,25 @@ class NuScenesDataset(Dataset):
     ``cfg.data.skip_bad``): samples with bad input are skipped with a warning and counted
     (``self.skipped`` at index time, ``self.bad_loads`` for images that fail to decode,
     which are replaced by the next good sample), instead of raising UserError.
+    allow_missing_cameras (evaluation and inference): a sample lacking some of ``data.cameras``
+    keeps their slots as padding cameras (zero image, ``valid`` False), with one warning naming
+    them, instead of raising UserError; every sample then has ``len(data.cameras)`` camera slots.
     """
 
-    def __init__(self, cfg, split: str, train: bool, skip_bad: bool = False) -> None:
+    def __init__(self, cfg, split: str, train: bool, skip_bad: bool = False, allow_missing_cameras: bool = False) -> None:
         self.cfg = cfg
         self.split = split
         self.train = train
         self.skip_bad = skip_bad or cfg.data.skip_bad
         self.root = Path(cfg.data.dataroot)
-        self.index: Index = load_index(cfg, split, self.skip_bad)
+        self.index: Index = load_index(cfg, split, self.skip_bad, allow_missing=allow_missing_cameras)
         self.bad_loads = 0
+        self.missing_cameras = sorted({c for r in self.index.records for c in r.get("missing", [])},
+                                      key=list(cfg.data.cameras).index)
+        if self.missing_cameras:
+            lacking = sum(1 for r in self.index.records if r.get("missing"))
+            warnings.warn(f"split '{split}': {lacking} of {len(self)} samples lack camera(s) {', '.join(self.missing_cameras)} "
+                          f"of data.cameras; their slots are masked (the model sees the other cameras)", stacklevel=2)
 
     @property
     def skipped(self) -> list[str]:
@@ -72,20 +81,18 @@ class NuScenesDataset(Dataset):
         geometries = [plan_geometry(cam["hw"], data, self.train, rng) for cam in record["images"]]
         # cameras of other source sizes: pad all to the largest (right / bottom, intrinsics unchanged)
         size = (max(g.padded_hw[0] for g in geometries), max(g.padded_hw[1] for g in geometries))
-        images = torch.zeros(len(geometries), 3, *size)  # n 3 h w, zero padding on the right and bottom
-        for n, (cam, geometry) in enumerate(zip(record["images"], geometries)):
+        slots = record.get("slots", list(range(len(geometries))))  # camera slot of each image
+        n_slots = len(data.cameras) if "slots" in record else len(geometries)
+        images = torch.zeros(n_slots, 3, *size)  # n 3 h w, zero padding on the right and bottom (and missing slots)
+        intrinsics, poses = torch.eye(3).repeat(n_slots, 1, 1), torch.eye(4).repeat(n_slots, 1, 1)
+        valid = torch.zeros(1, n_slots, dtype=torch.bool)
+        for slot, cam, geometry in zip(slots, record["images"], geometries):
             image = geometry.apply(read_image(self.root / cam["filename"], cam["hw"]))  # hc wc 3
             if self.train and data.photometric:
                 image = photometric(image, data, rng)
-            normalize_into(images[n], image, data.normalization)
-        intrinsics = [g.intrinsics(cam["intrinsic"]) for cam, g in zip(record["images"], geometries)]
-        poses = [cam["bev_from_cam"] for cam in record["images"]]
-        cameras = CameraRig(
-            intrinsics=torch.stack(intrinsics).float()[None],  # 1 n 3 3
-            ego_from_cam=torch.stack(poses).float()[None],  # 1 n 4 4
-            image_size=size,
-            valid=torch.ones(1, len(poses), dtype=torch.bool),
-        )
+            normalize_into(images[slot], image, data.normalization)
+            intrinsics[slot], poses[slot], valid[0, slot] = geometry.intrinsics(cam["intrinsic"]), cam["bev_from_cam"], True
+        cameras = CameraRig(intrinsics=intrinsics[None], ego_from_cam=poses[None], image_size=size, valid=valid)  # 1 n
         maps = self.index.map_of(i)
         return Sample(
             images=images,
@@ -96,5 +103,5 @@ class NuScenesDataset(Dataset):
             maps=None if maps is None else torch.from_numpy(maps).float(),
             sample_token=record["token"],
             global_from_bev=record["global_from_bev"].clone(),
-            camera_names=[cam["channel"] for cam in record["images"]],
+            camera_names=list(data.cameras) if "slots" in record else [cam["channel"] for cam in record["images"]],
         )

@@ -70,8 +70,8 @@ def _stat(path: Path) -> list[Any]:
     return [path.name, st.st_size, st.st_mtime_ns]
 
 
-def fingerprint(cfg, split: str) -> str:
-    """sha256 over what the index depends on (see the module docstring)."""
+def fingerprint(cfg, split: str, allow_missing: bool = False) -> str:
+    """sha256 over what the index depends on (see the module docstring) and, when set, ``allow_missing``."""
     root = Path(cfg.data.dataroot).resolve()
     maps_dir = map_folder(root)
     maps = sorted(_stat(p) for p in maps_dir.glob("*.json")) if cfg.data.maps and maps_dir.is_dir() else None
@@ -85,6 +85,8 @@ def fingerprint(cfg, split: str) -> str:
         "grid": dataclasses.asdict(cfg.grid),
         "cameras": list(cfg.data.cameras),
     }
+    if allow_missing:  # records with camera slots (sample_record(allow_missing=True)): another folder
+        content["allow_missing_cameras"] = True
     return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
 
 
@@ -152,20 +154,21 @@ def _rasterise_all(map_apis: dict, jobs: list[tuple[str, np.ndarray]], grid, wor
         _POOL_STATE.clear()
 
 
-def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False) -> Index:
+def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False, allow_missing: bool = False) -> Index:
     """Read every sample of ``split`` with the devkit, rasterise the maps, and write the cache folder.
 
     replace: overwrite a valid index of the same fingerprint (``--rebuild``); otherwise one that
-    another process finished first is kept.
+    another process finished first is kept. allow_missing: samples lacking some of
+    ``data.cameras`` are indexed with those camera slots missing (see :func:`sample_record`).
     """
     root = cfg.data.dataroot
     if not root:
         raise UserError("data.dataroot: not set (expected the folder holding the nuScenes-format tables)")
-    expected = fingerprint(cfg, split)
+    expected = fingerprint(cfg, split, allow_missing)
     final = cache_root(cfg) / f"{cfg.data.version}_{split}_{expected[:16]}"
     tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
     try:
-        skipped, total = _write(cfg, split, skip_bad, expected, tmp)
+        skipped, total = _write(cfg, split, skip_bad, expected, tmp, allow_missing)
         try:
             os.rename(tmp, final)
         except OSError:  # another process finished the same index first, or a stale folder is in the way
@@ -185,7 +188,7 @@ def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False) 
     return index
 
 
-def _write(cfg, split: str, skip_bad: bool, expected: str, tmp: Path) -> tuple[list[str], int]:
+def _write(cfg, split: str, skip_bad: bool, expected: str, tmp: Path, allow_missing: bool = False) -> tuple[list[str], int]:
     """Write index.pt (and maps.npy) of ``split`` into the folder ``tmp``; returns (skipped messages, samples)."""
     from tqdm import tqdm
 
@@ -216,7 +219,7 @@ def _write(cfg, split: str, skip_bad: bool, expected: str, tmp: Path) -> tuple[l
     records, skipped, map_apis = [], [], {}
     for token in tqdm(tokens, desc=f"index {split}", disable=len(tokens) < 200, leave=False):
         try:
-            record = sample_record(nusc, token, cfg.data.cameras, cfg.grid.det)
+            record = sample_record(nusc, token, cfg.data.cameras, cfg.grid.det, allow_missing)
             if maps is not None and record["location"] not in map_apis:
                 map_apis[record["location"]] = open_map(root, record["location"], record["log_token"])
         except UserError as error:
@@ -240,14 +243,18 @@ def _write(cfg, split: str, skip_bad: bool, expected: str, tmp: Path) -> tuple[l
     return skipped, len(tokens)
 
 
-def load_index(cfg, split: str, skip_bad: bool = False, rebuild: bool = False) -> Index:
-    """The cached index of (dataset, split, grid, cameras), built first when missing or stale."""
+def load_index(cfg, split: str, skip_bad: bool = False, rebuild: bool = False, allow_missing: bool = False) -> Index:
+    """The cached index of (dataset, split, grid, cameras), built first when missing or stale.
+
+    allow_missing: index samples that lack some of ``data.cameras`` with those slots missing
+    (evaluation and inference) instead of raising UserError (training).
+    """
     if not cfg.data.dataroot:
         raise UserError("data.dataroot: not set (expected the folder holding the nuScenes-format tables)")
-    expected = fingerprint(cfg, split)
+    expected = fingerprint(cfg, split, allow_missing)
     path = cache_root(cfg) / f"{cfg.data.version}_{split}_{expected[:16]}"
     index = None if rebuild else _load(path, expected)
     if index is None:
-        return build_index(cfg, split, skip_bad, replace=rebuild)
+        return build_index(cfg, split, skip_bad, replace=rebuild, allow_missing=allow_missing)
     _report_skipped(index.skipped, len(index.records) + len(index.skipped), skip_bad, path)
     return index

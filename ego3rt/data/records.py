@@ -141,8 +141,13 @@ def box_targets(nusc, sample: dict[str, Any], bev_from_global: torch.Tensor, gri
     }
 
 
-def sample_record(nusc, sample_token: str, cameras: tuple[str, ...], grid: BevGrid) -> dict[str, Any]:
-    """Everything the dataset needs about one sample, without the map (see :mod:`ego3rt.data.index`)."""
+def sample_record(nusc, sample_token: str, cameras: tuple[str, ...], grid: BevGrid, allow_missing: bool = False) -> dict[str, Any]:
+    """Everything the dataset needs about one sample, without the map (see :mod:`ego3rt.data.index`).
+
+    allow_missing: a camera of ``cameras`` that the sample lacks is left out instead of being an
+    error; then ``slots`` holds the position in ``cameras`` of every entry of ``images`` and
+    ``missing`` the channels left out (a sample needs at least one of the cameras).
+    """
     sample = nusc.get("sample", sample_token)
     if LIDAR not in sample["data"]:
         raise UserError(f"sample {sample_token}: has no {LIDAR} (needed for the BEV frame)")
@@ -150,7 +155,12 @@ def sample_record(nusc, sample_token: str, cameras: tuple[str, ...], grid: BevGr
     lidar_pose = nusc.get("ego_pose", lidar_sd["ego_pose_token"])
     _check_rotation(lidar_pose, f"ego_pose {lidar_pose['token']} ({LIDAR})")
     pose = global_from_bev(lidar_pose)
-    images = [image_record(nusc, sample, channel, lidar_pose) for channel in cameras]
+    present = [i for i, channel in enumerate(cameras) if channel in sample["data"] or not allow_missing]
+    if not present:
+        have = ", ".join(sorted(c for c in sample["data"] if c.startswith("CAM")))
+        raise UserError(f"sample {sample_token}: has none of the cameras of data.cameras ({', '.join(cameras)}); its cameras: {have or 'none'}")
+    images = [image_record(nusc, sample, cameras[i], lidar_pose) for i in present]
+    slots = {"slots": present, "missing": [c for i, c in enumerate(cameras) if i not in present]} if allow_missing else {}
     scene = nusc.get("scene", sample["scene_token"])
     log = nusc.get("log", scene["log_token"])
     return {
@@ -160,5 +170,6 @@ def sample_record(nusc, sample_token: str, cameras: tuple[str, ...], grid: BevGr
         "log_token": log["token"],
         "global_from_bev": pose,
         "images": images,
+        **slots,
         **box_targets(nusc, sample, rigid_inverse(pose), grid),
     }

@@ -39,11 +39,13 @@ def infer_split(
     """
     split_sample_tokens(open_nuscenes(cfg.data.dataroot, cfg.data.version), split)  # a bad split fails before inference
     if loader is None:
-        from ego3rt.data import build_loader
+        from ego3rt.data import NuScenesDataset, build_loader
 
         distributed = info is not None and info.enabled
+        # Samples lacking some trained cameras are scored with those slots masked (one warning names them).
+        dataset = NuScenesDataset(cfg, split, train=False, allow_missing_cameras=True)
         loader = build_loader(cfg, split, train=False, batch_size=cfg.eval.batch_size, workers=cfg.train.workers,
-                              distributed=distributed)
+                              distributed=distributed, dataset=dataset)
     from ego3rt.precision import autocast_dtype
 
     dtype = autocast_dtype(cfg.eval.precision, device, "eval.precision")
@@ -132,7 +134,7 @@ def check_evaluation(cfg: Any, info: Any) -> None:
     autocast_dtype(cfg.eval.precision, info.device, "eval.precision")
     split_sample_tokens(open_nuscenes(cfg.data.dataroot, cfg.data.version), cfg.data.val_split, "data.val_split")
     if info.is_main:
-        load_index(cfg, cfg.data.val_split, skip_bad=cfg.data.skip_bad)
+        load_index(cfg, cfg.data.val_split, skip_bad=cfg.data.skip_bad, allow_missing=True)
 
 
 def evaluate_for_training(model: nn.Module, cfg: Any, info: Any, run_dir: str | Path, step: int) -> dict[str, float] | None:

@@ -35,7 +35,7 @@ def visualize_checkpoint(checkpoint: str | Path, data: str | Path, out: str | Pa
     options = SimpleNamespace(data=str(data), version=version, batch_size=None, workers=None, device=device)
     model, cfg, state = load_run(checkpoint, options)
     split = split or cfg.data.val_split
-    dataset = NuScenesDataset(cfg, split, train=False)
+    dataset = NuScenesDataset(cfg, split, train=False, allow_missing_cameras=True)
     indices = [index] if isinstance(index, int) else list(index)
     positions = [sample_position(dataset, sample, indices[0], split)]
     positions += [sample_position(dataset, None, i, split) for i in indices[1:]]
