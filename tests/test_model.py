@@ -38,7 +38,7 @@ def tiny(*overrides: str):
 
 
 def total_loss(out: Ego3RTOutput) -> torch.Tensor:
-    loss = out.polar.square().mean()
+    loss = (out.polar if out.polar is not None else out.bev).square().mean()
     for task in out.det:
         loss = loss + sum(v.sin().mean() for v in task.values())
     if out.seg is not None:

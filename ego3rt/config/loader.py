@@ -53,8 +53,10 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
         raise UserError(f"config key '{key}': expected {' or '.join(_type_name(o) for o in options)}, got {value!r}")
     if origin is typing.Literal:
         if value not in typing.get_args(tp):
-            choices = ", ".join(repr(c) for c in typing.get_args(tp))
-            raise UserError(f"config key '{key}': expected one of {choices}, got {value!r}")
+            options = [str(c) for c in typing.get_args(tp)]
+            close = difflib.get_close_matches(str(value), options, n=1, cutoff=0.5)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise UserError(f"config key '{key}': expected one of {', '.join(map(repr, options))}, got {value!r}{hint}")
         return value
     if origin is tuple:
         args = typing.get_args(tp)

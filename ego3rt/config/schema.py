@@ -55,3 +55,9 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self) -> None:
+        lss, half = self.model.lss, self.grid.half_extent
+        if self.model.view_transform == "lss" and lss.depth_max < half:
+            raise ValueError(f"model.lss.depth_max: expected the depth range [{lss.depth_min:g}, {lss.depth_max:g}] m "
+                             f"to reach the edges of the BEV grid [-{half:g}, {half:g}] m (depth_max >= {half:g}), got {lss.depth_max:g}")

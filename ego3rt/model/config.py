@@ -112,6 +112,45 @@ class HeadsConfig:
         at_least(1, det_channels=self.det_channels, seg_channels=self.seg_channels)
 
 
+VIEW_TRANSFORMS = ("ego3rt", "lss", "oft")
+
+
+@dataclass(frozen=True)
+class LiftSplatConfig:
+    """Lift-Splat baseline (``view_transform: lss``, :mod:`ego3rt.model.lift_splat`)."""
+
+    level: int = 1  # image-feature level lifted (0 = stride 8, 1 = stride 16, the LSS paper's)
+    depth_min: float = 1.0  # m: depth bins are depth_min + (k + 1/2) depth_step up to depth_max
+    depth_max: float = 61.0
+    depth_step: float = 1.0
+    z_range: tuple[float, float] = (-2.0, 4.0)  # m above the ego frame's ground: points splatted
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.depth_min < self.depth_max or self.depth_step <= 0:
+            raise ValueError(f"model.lss: expected 0 <= depth_min < depth_max and depth_step > 0, got "
+                             f"[{self.depth_min}, {self.depth_max}] step {self.depth_step}")
+        if self.z_range[0] >= self.z_range[1]:
+            raise ValueError(f"model.lss.z_range: expected low < high, got {list(self.z_range)}")
+
+    def depth_centres(self):
+        import torch
+
+        count = max(int(round((self.depth_max - self.depth_min) / self.depth_step)), 1)
+        return self.depth_min + (torch.arange(count, dtype=torch.float32) + 0.5) * self.depth_step
+
+
+@dataclass(frozen=True)
+class OftConfig:
+    """Orthographic-feature-transform baseline (``view_transform: oft``, :mod:`ego3rt.model.oft`)."""
+
+    level: int = 0  # image-feature level sampled (0 = stride 8)
+    heights: tuple[float, ...] = (0.25, 0.75, 1.25, 1.75, 2.25, 2.75, 3.25, 3.75)  # m, voxel centres of a column
+
+    def __post_init__(self) -> None:
+        if not self.heights:
+            raise ValueError("model.oft.heights: expected at least one height")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     embed_dim: int = 256
@@ -121,6 +160,11 @@ class ModelConfig:
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
     bev_encoder: BevEncoderConfig = field(default_factory=BevEncoderConfig)
     heads: HeadsConfig = field(default_factory=HeadsConfig)
+    # how image features become the BEV: "ego3rt" (the eyes trace back into the cameras, the paper),
+    # or a baseline for comparisons: "lss" (Lift-Splat) or "oft" (orthographic feature transform)
+    view_transform: Literal["ego3rt", "lss", "oft"] = "ego3rt"
+    lss: LiftSplatConfig = field(default_factory=LiftSplatConfig)
+    oft: OftConfig = field(default_factory=OftConfig)
     det_head: bool = True  # the training engineer's switches: --set model.seg_head=true etc.
     attr_head: bool = False
     seg_head: bool = False

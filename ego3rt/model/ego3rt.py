@@ -14,17 +14,19 @@ from ego3rt.model.decoder import BackTracingDecoder
 from ego3rt.model.eyes import ImaginaryEyes
 from ego3rt.model.heads import DetectionHead, SegmentationHead
 from ego3rt.model.image_features import ImageFeatures
+from ego3rt.model.lift_splat import LiftSplat
+from ego3rt.model.oft import OrthographicFeatures
 from ego3rt.model.tracing import trace_back
 from ego3rt.precision import at_least_fp32, full_precision
 
 
 @dataclass
 class Ego3RTOutput:
-    """polar (B, C, R, S) eye features; bev (B, C, H, W) on the det grid (after the augmentation warp);
+    """polar (B, C, R, S) eye features (None for the lss / oft view transforms); bev (B, C, H, W) on the det grid (after the augmentation warp);
     det: one dict per task group (see :class:`DetectionHead`) or []; seg (B, 5, Hs, Ws) logits or None.
     All fp32, also when the model runs under bf16 autocast."""
 
-    polar: Tensor
+    polar: Tensor | None
     bev: Tensor
     det: list[dict[str, Tensor]]
     seg: Tensor | None
@@ -36,8 +38,15 @@ class Ego3RT(nn.Module):
         dim = cfg.embed_dim
         self.cfg, self.det_grid, self.seg_grid = cfg, det_grid, seg_grid
         self.image_features = ImageFeatures(dim, cfg.backbone, cfg.image_encoder)
-        self.eyes = ImaginaryEyes(cfg.eyes, det_grid, rho_max, dim)
-        self.decoder = BackTracingDecoder(dim, self.eyes.shape, self.eyes.wraps, len(self.image_features.strides), cfg.decoder)
+        strides = self.image_features.strides
+        self.eyes = self.decoder = self.lift = None
+        if cfg.view_transform == "ego3rt":  # the paper: imaginary eyes traced back into the cameras
+            self.eyes = ImaginaryEyes(cfg.eyes, det_grid, rho_max, dim)
+            self.decoder = BackTracingDecoder(dim, self.eyes.shape, self.eyes.wraps, len(strides), cfg.decoder)
+        elif cfg.view_transform == "lss":  # baselines for comparison: image features lifted forward
+            self.lift = LiftSplat(dim, cfg.lss, det_grid, strides)
+        else:
+            self.lift = OrthographicFeatures(dim, cfg.oft, det_grid, len(strides))
         self.bev_encoder = BevEncoder(dim, cfg.bev_encoder.num_blocks)
         self.det_head = DetectionHead(dim, cfg.heads.det_channels, cfg.heads.heatmap_bias, cfg.attr_head) if cfg.det_head else None
         self.seg_head = SegmentationHead(dim, seg_grid.shape, cfg.heads.seg_channels) if cfg.seg_head else None
@@ -53,13 +62,13 @@ class Ego3RT(nn.Module):
         """
         self._check(images, cameras, bev_from_aug, check)
         features = self.image_features(images, cameras.valid)                   # L x (b n c h_l w_l)
-        with full_precision(images.device):  # geometry in fp32, also under autocast
-            reference, _, attend = trace_back(self.eyes.positions, cameras)     # b n q 2, b n q
-        content, pos = self.eyes.content_and_position()                         # q c, q c
-        eyes = self.decoder(content, pos, reference, attend, features)          # b q c
-        polar = at_least_fp32(eyes.transpose(1, 2).unflatten(2, self.eyes.shape))  # b c r s
+        if self.lift is None:
+            polar = self.trace(features, cameras)                               # b c r s
+            with full_precision(images.device):
+                bev = self.eyes.to_bev(polar)                                   # b c h w
+        else:
+            polar, bev = None, at_least_fp32(self.lift(features, cameras))      # b c h w
         with full_precision(images.device):
-            bev = self.eyes.to_bev(polar)                                       # b c h w
             if bev_from_aug is not None:
                 bev = warp_bev(bev, at_least_fp32(bev_from_aug), self.det_grid)
         encoded = self.bev_encoder(bev)
@@ -67,6 +76,15 @@ class Ego3RT(nn.Module):
         seg = self.seg_head(encoded) if self.seg_head is not None else None
         det = [{name: at_least_fp32(x) for name, x in task.items()} for task in det]  # fp32, whatever autocast did
         return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=None if seg is None else at_least_fp32(seg))
+
+    def trace(self, features: list[Tensor], cameras: CameraRig) -> Tensor:
+        """The eyes traced back into the cameras and decoded: image features L x (B, N, C, h_l, w_l)
+        -> eye features (B, C, R, S) (polar [ring, ray], or the rect ablation's rows x columns)."""
+        with full_precision(cameras.valid.device):  # geometry in fp32, also under autocast
+            reference, _, attend = trace_back(self.eyes.positions, cameras)     # b n q 2, b n q
+        content, pos = self.eyes.content_and_position()                         # q c, q c
+        eyes = self.decoder(content, pos, reference, attend, features)          # b q c
+        return at_least_fp32(eyes.transpose(1, 2).unflatten(2, self.eyes.shape))
 
     def _check(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None, values: bool) -> None:
         b, n = cameras.batch_size, cameras.num_cameras
@@ -92,7 +110,7 @@ class Ego3RT(nn.Module):
 
     def representation_modules(self) -> list[nn.Module]:
         """Image features, eyes + decoder and BEV encoder: frozen in the segmentation-only second stage."""
-        return [self.image_features, self.eyes, self.decoder, self.bev_encoder]
+        return [m for m in (self.image_features, self.eyes, self.decoder, self.lift, self.bev_encoder) if m is not None]
 
 
 def build_model(cfg) -> Ego3RT:

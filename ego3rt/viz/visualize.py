@@ -79,11 +79,12 @@ def draw_model_sample(model: Any, cfg: Any, dataset: Any, position: int, out: Pa
         with autocast(model_device, dtype):
             output = model(batch.images.to(model_device), batch.cameras.to(model_device))
         bev_features = eyes.to_bev(output.polar[:1].float())[0] if eyes is not None else None
+    polar = output.polar[0] if output.polar is not None else None  # the lss / oft baselines have no eyes
     detections = decoder_for(cfg)(output.det)[0] if output.det else None
     polar_grid = eyes.polar if eyes is not None and getattr(eyes, "layout", "polar") == "polar" else None
     pictures = render_sample(
         out, cfg, batch, 0, detections=detections, seg_logits=None if output.seg is None else output.seg[0],
-        polar=output.polar[0], bev_features=bev_features, polar_grid=polar_grid, with_gt=with_gt,
+        polar=polar, bev_features=bev_features, polar_grid=polar_grid, with_gt=with_gt,
         score_threshold=score_threshold, pca=pca, prefix=prefix,
     )
     return batch.sample_tokens[0], pictures
