@@ -1,0 +1,223 @@
+"""Do the paper's claims hold? Its ablations and two classic view transforms, trained on equal terms.
+
+    .venv/bin/python benchmarks/bench_ablations.py [--config tiny] [--world demo] [--seeds 0,1]
+        [--variants all] [--budget 1.0] [--speed] [--out runs/bench/ablations]
+
+Every variant is the ``--config`` preset with one change, trained with the same budget (``--budget``
+x the preset's epochs), data (the ``--world`` synthetic world, generated once) and seeds, then scored
+on the world's validation split by the devkit (mAP, NDS, mATE, mAOE) and the map IoU (drivable,
+mIoU). Reported per variant: the mean over seeds and the spread (max - min), the parameter count
+and the training samples/s; ``--speed`` adds the forward time and peak memory of every variant at
+the tiny shapes and at the main preset's shapes, side by side in the same run. Writes
+``ablations.json``, ``ablations.md`` and ``ablations.png``; a finished run is reused, so the
+benchmark resumes where it stopped.
+
+Variants (one change each against the preset):
+    ego3rt            the preset itself (polar eyes, polar attention, adaptive offsets)
+    rect-grid         a rectangular grid of as many eyes, no polar attention (which needs rays)
+    no-polar-attn     polar grid without the polar attention
+    fixed-offsets     MVAA offsets b only, not conditioned on the eye (paper: "adaptive?")
+    one-point         N_point = 1 per view and scale
+    half-eyes         half the rays of eyes
+    lss               Lift-Splat instead of the eyes (lifting image features forward)
+    oft               an orthographic feature transform instead of the eyes (voxels projected)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+METRICS = ("mAP", "NDS", "mATE", "mAOE", "iou/drivable_area", "mIoU")
+
+
+def variants(cfg) -> dict[str, list[str]]:
+    """Overrides of every variant, derived from the preset ``cfg`` (so any preset can be ablated)."""
+    eyes = cfg.model.eyes
+    side = round(math.sqrt(eyes.rings * eyes.rays))
+    return {
+        "ego3rt": [],
+        "rect-grid": ["model.eyes.layout=rect", f"model.eyes.rings={side}", f"model.eyes.rays={side}",
+                      "model.decoder.polar_attention=false"],
+        "no-polar-attn": ["model.decoder.polar_attention=false"],
+        "fixed-offsets": ["model.decoder.adaptive_offsets=false"],
+        "one-point": ["model.decoder.mvaa_points=1"],
+        "half-eyes": [f"model.eyes.rays={max(eyes.rays // 2, 2)}"],
+        "lss": ["model.view_transform=lss"],
+        "oft": ["model.view_transform=oft"],
+    }
+
+
+def _train(name: str, seed: int, overrides: list[str], args, data: list[str], epochs: int) -> dict:
+    """Train one (variant, seed) in its own process (reused when finished); its metrics and speed."""
+    out = args.out / f"{name}-seed{seed}"
+    metrics_files = sorted((out / "eval").glob("step_*/metrics.json"))
+    done = out / "done.json"
+    if not done.is_file():
+        sets = [*data, *overrides, f"train.seed={seed}", f"train.epochs={epochs}", f"train.eval_every={epochs}", "train.progress=false"]
+        command = [sys.executable, "-m", "ego3rt", "train", "--config", args.config, "--out", str(out),
+                   *(["--resume"] if (out / "checkpoints").is_dir() else []), *sum((["--set", s] for s in sets), [])]
+        started = time.perf_counter()
+        finished = subprocess.run(command, capture_output=True, text=True)
+        if finished.returncode != 0:
+            raise RuntimeError(f"{name} seed {seed}: training failed: {finished.stderr.strip().splitlines()[-1:]}")
+        done.write_text(json.dumps({"train_minutes": (time.perf_counter() - started) / 60}))
+        metrics_files = sorted((out / "eval").glob("step_*/metrics.json"))
+    from ego3rt.eval.pipeline import headline
+
+    metrics = headline(json.loads(metrics_files[-1].read_text()))
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    rates = [r["samples_per_s"] for r in log if r["kind"] == "train"][1:]
+    return {**metrics, "samples_per_s": statistics.median(rates) if rates else float("nan"),
+            "train_minutes": json.loads(done.read_text())["train_minutes"]}
+
+
+def _speed(preset: str, overrides: list[str]) -> dict[str, float]:
+    """Forward seconds (median of 3 after a warm-up) and peak RSS of one batch of 1 sample at ``preset``'s shapes."""
+    code = r"""
+import json, resource, statistics, sys, time, torch
+from ego3rt.config import load_run_config
+from ego3rt.model import build_model
+from ego3rt.precision import autocast, autocast_dtype
+cfg = load_run_config(sys.argv[1], sys.argv[2:])
+model = build_model(cfg).eval()
+if cfg.train.channels_last:
+    model = model.to(memory_format=torch.channels_last)
+h, w = cfg.data.resize_hw or (224, 352)
+h, w = -(-h // 32) * 32, -(-w // 32) * 32
+from ego3rt.geometry.rig_file import load_rig
+rig = load_rig().resized(w, h)
+from ego3rt.geometry.camera_rig import CameraRig
+k = torch.tensor([c.intrinsic for c in rig.cameras]).float()[None]
+e = torch.stack([c.ego_from_sensor() for c in rig.cameras]).float()[None]
+cameras = CameraRig(k, e, (h, w), torch.ones(1, 6, dtype=torch.bool))
+images = torch.randn(1, 6, 3, h, w)
+dtype = autocast_dtype(cfg.eval.precision, "cpu")
+times = []
+with torch.no_grad(), autocast("cpu", dtype):
+    for _ in range(4):
+        start = time.perf_counter(); model(images, cameras); times.append(time.perf_counter() - start)
+print(json.dumps({"forward_s": statistics.median(times[1:]), "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "parameters": sum(p.numel() for p in model.parameters())}))
+"""
+    done = subprocess.run([sys.executable, "-c", code, preset, *overrides], capture_output=True, text=True)
+    if done.returncode != 0:
+        return {"forward_s": float("nan"), "peak_mib": float("nan"), "error": done.stderr.strip().splitlines()[-1:]}
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _plot(rows: dict[str, dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = ("mAP", "NDS", "iou/drivable_area", "mIoU")
+    names = list(rows)
+    fig, ax = plt.subplots(figsize=(9, 3.6), dpi=110)
+    width = 0.8 / len(keys)
+    for i, key in enumerate(keys):
+        means = [rows[n][key]["mean"] for n in names]
+        spreads = [rows[n][key]["spread"] / 2 for n in names]
+        ax.bar([x + i * width for x in range(len(names))], means, width, yerr=spreads, capsize=2,
+               label=key.replace("iou/", "IoU "))
+    ax.set_xticks([x + width * (len(keys) - 1) / 2 for x in range(len(names))], names, rotation=20, fontsize=8)
+    ax.set_ylim(0, 1)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, ncols=4)
+    ax.set_title("ablations on the synthetic world: mean over seeds, bars = half the spread", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main() -> int:
+    from ego3rt.config import load_run_config
+    from ego3rt.errors import UserError
+    from ego3rt.eval.results import finite_json, write_json
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default="tiny")
+    parser.add_argument("--world", default="demo")
+    parser.add_argument("--seeds", default="0,1")
+    parser.add_argument("--variants", default="all", help="comma-separated names, or all")
+    parser.add_argument("--budget", type=float, default=1.0, help="epochs as a multiple of the preset's train.epochs")
+    parser.add_argument("--speed", action="store_true", help="also time every variant's forward at tiny and main shapes")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--out", type=Path, default=Path("runs/bench/ablations"))
+    args = parser.parse_args()
+    try:
+        seeds = [int(s) for s in args.seeds.split(",")]
+        from ego3rt.demo import prepare_world
+        from ego3rt.synth.config import load_synth_config
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        synth = load_synth_config(args.world)
+        world = prepare_world(args.out, synth, args.world, fresh=False)
+        data = [f"data.dataroot={world.dataroot}", f"data.version={synth.version}",
+                f"data.train_split={synth.train_split}", f"data.val_split={synth.val_split}", *args.overrides]
+        base = load_run_config(args.config, data)
+        table = variants(base)
+        chosen = list(table) if args.variants == "all" else args.variants.split(",")
+        unknown = [n for n in chosen if n not in table]
+        if unknown:
+            raise UserError(f"--variants: unknown {', '.join(unknown)} (expected some of {', '.join(table)})")
+        for name in chosen:
+            load_run_config(args.config, [*data, *table[name]])  # a bad variant fails before any training
+        epochs = max(1, round(base.train.epochs * args.budget))
+        rows: dict[str, dict] = {}
+        started = time.perf_counter()
+        for name in chosen:
+            runs = []
+            for seed in seeds:
+                print(f"[bench_ablations] {name} seed {seed} ({epochs} epochs)", flush=True)
+                runs.append(_train(name, seed, table[name], args, data, epochs))
+            row = {}
+            for key in (*METRICS, "samples_per_s", "train_minutes"):
+                values = [r[key] for r in runs if isinstance(r.get(key), float) and not math.isnan(r[key])]
+                row[key] = {"mean": statistics.fmean(values) if values else float("nan"),
+                            "spread": (max(values) - min(values)) if values else float("nan"), "runs": values}
+            from ego3rt.model import build_model
+
+            row["parameters"] = sum(p.numel() for p in build_model(load_run_config(args.config, [*data, *table[name]])).parameters())
+            if args.speed:
+                row["speed_tiny"] = _speed(args.config, table[name])
+                row["speed_main"] = _speed("main", variants(load_run_config("main"))[name])
+            rows[name] = row
+            print("  " + ", ".join(f"{k} {row[k]['mean']:.3f} (+-{row[k]['spread'] / 2:.3f})" for k in METRICS), flush=True)
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    hours = (time.perf_counter() - started) / 3600
+    header = ["variant", *METRICS, "params (M)", "train samples/s"] + (["fwd s tiny", "fwd s main", "peak GB main"] if args.speed else [])
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name, row in rows.items():
+        cells = [name] + [f"{row[k]['mean']:.3f} ± {row[k]['spread'] / 2:.3f}" for k in METRICS]
+        cells += [f"{row['parameters'] / 1e6:.2f}", f"{row['samples_per_s']['mean']:.2f}"]
+        if args.speed:
+            cells += [f"{row['speed_tiny']['forward_s']:.2f}", f"{row['speed_main']['forward_s']:.1f}",
+                      f"{row['speed_main']['peak_mib'] / 1024:.1f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    text = "\n".join(lines)
+    print(text)
+    print(f"{len(rows)} variants x {len(seeds)} seeds, {epochs} epochs each, this invocation {hours:.2f} h "
+          f"({os.cpu_count()} CPUs; reused runs count nothing)")
+    (args.out / "ablations.md").write_text(text + "\n")
+    _plot(rows, args.out / "ablations.png")
+    write_json(args.out / "ablations.json", finite_json({"config": args.config, "seeds": seeds, "epochs": epochs,
+                                                         "hours": hours, "rows": rows}), indent=1)
+    print(f"wrote {args.out / 'ablations.json'}, {args.out / 'ablations.md'}, {args.out / 'ablations.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
