@@ -62,6 +62,7 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     from ego3rt.synth.config import load_synth_config
     from ego3rt.train.distributed import pick_device
     from ego3rt.train.loop import seed_everything, train
+    from ego3rt.train.pointers import holds_a_run
     from ego3rt.viz.report import write_report
     from ego3rt.viz.visualize import visualize_checkpoint
 
@@ -82,7 +83,7 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     if fresh and train_dir.exists():
         _say(f"--fresh: removing the previous training run {train_dir}")
         shutil.rmtree(train_dir)
-    resume = (train_dir / "last").exists()  # a finished run resumes to its end at once
+    resume = bool(holds_a_run(train_dir))  # a finished run resumes to its end at once
     _say(f"training the {preset} preset in {train_dir}" + (" (resuming)" if resume else ""))
     start = time.perf_counter()
     checkpoint = train(cfg, train_dir, resume=resume)
