@@ -30,6 +30,7 @@ COMMANDS = {
     "eval": "ego3rt.commands.eval",
     "predict": "ego3rt.commands.predict",
     "visualize": "ego3rt.commands.visualize",
+    "export": "ego3rt.commands.export",
 }
 
 

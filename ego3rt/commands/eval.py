@@ -10,9 +10,9 @@ from ego3rt.commands.arguments import non_negative_int, positive_int
 HELP = "score a checkpoint (or a results file) on a split with the nuScenes devkit; prints a table, writes metrics.json"
 
 
-def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+def add_model_arguments(parser: argparse.ArgumentParser, data_required: bool = True) -> None:
     """Arguments shared by eval and predict."""
-    parser.add_argument("--data", required=True, metavar="DIR", help="nuScenes-format data root")
+    parser.add_argument("--data", required=data_required, metavar="DIR", help="nuScenes-format data root")
     parser.add_argument("--split", default=None, help="split name (default: the checkpoint's data.val_split)")
     parser.add_argument("--version", default=None, help="table folder under --data (default: the checkpoint's, or the only one)")
     parser.add_argument("--batch-size", type=positive_int, default=None, help="samples per batch (default: eval.batch_size)")

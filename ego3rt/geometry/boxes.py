@@ -77,6 +77,20 @@ def nuscenes_from_boxes(boxes: Tensor, global_from_bev: Tensor) -> dict[str, Ten
     }
 
 
+def transform_boxes(boxes: Tensor, a_from_b: Tensor) -> Tensor:
+    """Boxes (M, 9) in frame b -> (M, 9) in frame a, for a rigid a_from_b (4, 4).
+
+    Centre and velocity are rotated (the velocity in the ground plane), the yaw becomes the heading
+    of the rotated box axis in frame a; sizes are unchanged. Computed in a_from_b's dtype.
+    """
+    boxes = boxes.to(a_from_b.dtype)
+    rot = a_from_b[:3, :3]
+    centre = boxes[:, :3] @ rot.T + a_from_b[:3, 3]
+    yaw = yaw_from_matrix(rot @ matrix_from_yaw(boxes[:, YAW]))
+    vel3 = torch.cat([boxes[:, VX:VY + 1], torch.zeros_like(boxes[:, :1])], -1)
+    return torch.cat([centre, boxes[:, L:H + 1], yaw[:, None], (vel3 @ rot.T)[:, :2]], dim=-1)
+
+
 def box_corners(boxes: Tensor) -> Tensor:
     """(M, 9 or 7) -> (M, 8, 3) corners in the order of nuscenes ``Box.corners()``.
 
