@@ -207,3 +207,12 @@ def test_readme_snippet_runs(tiny_world, checkpoint, sample, tmp_path, monkeypat
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102 - the README's own code
     assert len(namespace["prediction"]) > 0
+
+
+def test_model_readme_snippet_runs() -> None:
+    """ego3rt/model/README.md's snippet defines every name it uses and runs."""
+    text = (README.parent / "ego3rt" / "model" / "README.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    namespace: dict = {}
+    exec(compile(code, "ego3rt/model/README.md", "exec"), namespace)  # noqa: S102 - the README's own code
+    assert namespace["out"].seg.shape[:2] == (1, 5) and namespace["optim_groups"][0]["params"]
