@@ -17,8 +17,9 @@ model:
   attr_head: false
   seg_head: false
 
-# The authors' input: 1600x900 resized to 1500x900 (fx, cx x 0.9375), padded to 1504x928, caffe BGR.
+# The authors' input: 1600x900 resized to 1500x900 (fx, cx x 0.9375), padded to 1504x928, caffe BGR
+# without a weights file; with one (model.backbone.pretrained), the normalisation its source expects.
 data:
   resize_hw: [900, 1500]
   pad_divisor: 32
-  normalization: caffe
+  normalization: auto

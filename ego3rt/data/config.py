@@ -38,8 +38,10 @@ class DataConfig:
     crop_hw: tuple[int, int] | None = None
     random_crop: bool = False
     pad_divisor: int = 32
-    # "caffe": BGR, minus mean, std 1 (the authors' ResNet); "imagenet": RGB in [0, 1], ImageNet mean/std.
-    normalization: Literal["caffe", "imagenet"] = "caffe"
+    # "caffe": BGR, minus mean, std 1 (the authors' ResNet); "imagenet": RGB in [0, 1], ImageNet mean/std;
+    # "auto": what the backbone weights expect (model.backbone.pretrained; caffe without a file),
+    # resolved when the config is loaded and recorded so in every checkpoint (ego3rt.pretrained).
+    normalization: Literal["auto", "caffe", "imagenet"] = "auto"
     # Photometric distortion in training, as mmdet's PhotoMetricDistortion (each step p = 1/2):
     # brightness + U(-32, 32) of 255, contrast and saturation * U(0.5, 1.5), hue + U(-18, 18) deg.
     # Never touches the geometry.
@@ -55,6 +57,8 @@ class DataConfig:
     cache_dir: str = ""
     # Processes rasterising map targets while building the index (0: one per CPU, at most 16).
     index_workers: int = 0
+    # Refuse to build a missing index (training on a cluster: run `ego3rt index` once beforehand).
+    index_required: bool = False
     # Skip samples with bad input (with a warning and a count) instead of raising.
     skip_bad: bool = False
 

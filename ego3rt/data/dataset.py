@@ -33,6 +33,13 @@ class NuScenesDataset(Dataset):
     """
 
     def __init__(self, cfg, split: str, train: bool, skip_bad: bool = False, allow_missing_cameras: bool = False) -> None:
+        if cfg.data.normalization == "auto":  # a config not made by load_run_config
+            from ego3rt.pretrained import resolve_normalization
+
+            cfg = resolve_normalization(cfg)
+            if cfg.data.normalization == "auto":
+                raise UserError(f"model.backbone.pretrained: no such file {cfg.model.backbone.pretrained!r} "
+                                f"(data.normalization 'auto' follows it)")
         self.cfg = cfg
         self.split = split
         self.train = train

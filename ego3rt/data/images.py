@@ -157,7 +157,7 @@ def _mean_std(style: str) -> tuple[tuple[int, ...], tuple[float, ...], tuple[flo
         return (2, 1, 0), CAFFE_BGR_MEAN, (1.0, 1.0, 1.0), 1.0
     if style == "imagenet":
         return (0, 1, 2), IMAGENET_RGB_MEAN, IMAGENET_RGB_STD, 1.0 / 255.0
-    raise ValueError(f"style: expected 'caffe' or 'imagenet', got {style!r}")
+    raise ValueError(f"style: expected 'caffe' or 'imagenet', got {style!r} (resolve 'auto' with ego3rt.pretrained.resolve_normalization)")
 
 
 def normalize(images: Tensor, style: str) -> Tensor:

@@ -20,6 +20,7 @@ def load_trained_model(checkpoint: str | Path, dataroot: str | None, device: tor
     UserError when the checkpoint is not ours or its weights do not fit the model its config builds.
     """
     from ego3rt.model import build_model
+    from ego3rt.model.backbone import weights_from_checkpoint
     from ego3rt.train.checkpoint import load_checkpoint
     from ego3rt.train.weights import load_weights
 
@@ -27,7 +28,8 @@ def load_trained_model(checkpoint: str | Path, dataroot: str | None, device: tor
     if dataroot:
         cfg = replace(cfg, data=replace(cfg.data, dataroot=str(dataroot)))
     try:
-        model = build_model(cfg)
+        with weights_from_checkpoint():  # model.backbone.pretrained is the run's start, not read again
+            model = build_model(cfg)
     except ValueError as error:  # a config.yaml edited into one that loads but builds no model
         raise UserError(f"{state['path'] / 'config.yaml'}: its model cannot be built ({error})") from None
     load_weights(model, state["model"], str(state["path"]))

@@ -4,13 +4,19 @@
     efficientnet_b0      torchvision (the paper's segmentation model)
     vovnet39/57/99       timm ese_vovnet*b (the paper's VoVNet-99 row)
 
-Weights: ``pretrained`` is a local file holding a state dict of the library model (as saved by
-``torch.save(model.state_dict())`` or safetensors); nothing is ever downloaded.
+Weights: ``pretrained`` is a local file, loaded after the DCN replacement so that a DCN checkpoint's
+offset convs are kept: a torchvision / timm state dict or an mmdetection / mmdet3d checkpoint
+(:mod:`ego3rt.pretrained` reads it, strips its prefix and names what does not fit); nothing is
+ever downloaded. A model whose weights come from an ego3rt checkpoint is built inside
+:func:`weights_from_checkpoint`, which skips the file (it may be gone) and the warning below.
+Without a file, stages frozen by ``frozen_stages`` stay at their random initialisation: a warning.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+import contextlib
+import contextvars
+import warnings
 
 import torch
 from torch import Tensor, nn
@@ -18,39 +24,29 @@ from torch import Tensor, nn
 from ego3rt.errors import UserError
 from ego3rt.model.config import BackboneConfig
 from ego3rt.model.dcn import ModulatedDeformConv2d
+from ego3rt.pretrained import LoadReport, announce, load_backbone_weights
 
 STRIDES = (4, 8, 16, 32)
 TIMM_NAMES = {"vovnet39": "ese_vovnet39b", "vovnet57": "ese_vovnet57b", "vovnet99": "ese_vovnet99b"}
 
 
-def load_weights(model: nn.Module, path: str) -> None:
-    """Load a local state dict into a library model; UserError if the file is unusable or matches nothing."""
-    file = Path(path)
-    if not file.is_file():
-        raise UserError(f"model.backbone.pretrained: no such file {path!r}")
+_FROM_CHECKPOINT: contextvars.ContextVar[bool] = contextvars.ContextVar("weights_from_checkpoint", default=False)
+
+
+@contextlib.contextmanager
+def weights_from_checkpoint():
+    """Build backbones without reading ``pretrained`` (their weights come from a checkpoint next)."""
+    token = _FROM_CHECKPOINT.set(True)
     try:
-        if file.suffix == ".safetensors":
-            from safetensors.torch import load_file
-
-            state = load_file(str(file))
-        else:
-            state = torch.load(file, map_location="cpu", weights_only=True)
-    except Exception as error:  # noqa: BLE001 - any unreadable checkpoint is the user's file
-        raise UserError(f"model.backbone.pretrained: cannot read {path!r} ({type(error).__name__})") from None
-    state = state.get("state_dict", state) if isinstance(state, dict) else state
-    own = model.state_dict()
-    matched = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
-    if not matched:
-        raise UserError(f"model.backbone.pretrained: {path!r} has no tensor matching the {type(model).__name__} backbone")
-    model.load_state_dict(matched, strict=False)
+        yield
+    finally:
+        _FROM_CHECKPOINT.reset(token)
 
 
-def _resnet(cfg: BackboneConfig) -> tuple[nn.Module, list[nn.Module]]:
+def _resnet(cfg: BackboneConfig) -> tuple[nn.Module, nn.Module, list[nn.Module]]:
     import torchvision
 
     net = getattr(torchvision.models, cfg.name)(weights=None)
-    if cfg.pretrained:
-        load_weights(net, cfg.pretrained)
     stages = [net.layer1, net.layer2, net.layer3, net.layer4]
     for number, stage in enumerate(stages, start=1):
         for block in stage:
@@ -60,26 +56,24 @@ def _resnet(cfg: BackboneConfig) -> tuple[nn.Module, list[nn.Module]]:
             if number in cfg.dcn_stages:
                 block.conv2 = ModulatedDeformConv2d(block.conv2)
     stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
-    return stem, stages
+    return net, stem, stages
 
 
-def _efficientnet(cfg: BackboneConfig) -> tuple[nn.Module, list[nn.Module]]:
+def _efficientnet(cfg: BackboneConfig) -> tuple[nn.Module, nn.Module, list[nn.Module]]:
     import torchvision
 
     net = torchvision.models.efficientnet_b0(weights=None)
-    if cfg.pretrained:
-        load_weights(net, cfg.pretrained)
     f = net.features
-    return nn.Sequential(f[0], f[1]), [f[2], f[3], nn.Sequential(f[4], f[5]), nn.Sequential(f[6], f[7])]
+    return net, nn.Sequential(f[0], f[1]), [f[2], f[3], nn.Sequential(f[4], f[5]), nn.Sequential(f[6], f[7])]
 
 
-def _vovnet(cfg: BackboneConfig) -> tuple[nn.Module, list[nn.Module]]:
-    import timm
-
+def _vovnet(cfg: BackboneConfig) -> tuple[nn.Module, nn.Module, list[nn.Module]]:
+    try:
+        import timm
+    except ImportError:
+        raise UserError(f"model.backbone.name {cfg.name}: needs timm (pip install 'ego3rt[timm]')") from None
     net = timm.create_model(TIMM_NAMES[cfg.name], pretrained=False)
-    if cfg.pretrained:
-        load_weights(net, cfg.pretrained)
-    return net.stem, list(net.stages)
+    return net, net.stem, list(net.stages)
 
 
 class Backbone(nn.Module):
@@ -88,11 +82,11 @@ class Backbone(nn.Module):
     def __init__(self, cfg: BackboneConfig) -> None:
         super().__init__()
         if cfg.name.startswith("resnet"):
-            stem, stages = _resnet(cfg)
+            net, stem, stages = _resnet(cfg)
         elif cfg.name == "efficientnet_b0":
-            stem, stages = _efficientnet(cfg)
+            net, stem, stages = _efficientnet(cfg)
         else:
-            stem, stages = _vovnet(cfg)
+            net, stem, stages = _vovnet(cfg)
         self.stem = stem
         self.stages = nn.ModuleList(stages[: max(cfg.out_indices)])
         self.out_indices = tuple(cfg.out_indices)
@@ -105,7 +99,16 @@ class Backbone(nn.Module):
             maps = self(torch.zeros(1, 3, 64, 64))
             self.train(was_training)
         self.channels = tuple(m.shape[1] for m in maps)
+        self.pretrained: LoadReport | None = None  # what the weights file gave, when one was read
+        if cfg.pretrained and not _FROM_CHECKPOINT.get():
+            self.pretrained = load_backbone_weights(net, self, cfg.pretrained, cfg.prefix, cfg.allow_partial)
+            announce(self.pretrained)
         self._freeze(cfg.frozen_stages)
+        if cfg.frozen_stages >= 0 and not cfg.pretrained and not _FROM_CHECKPOINT.get():
+            frozen = "the stem" + (f" and stages 1-{cfg.frozen_stages}" if cfg.frozen_stages > 1 else
+                                   " and stage 1" if cfg.frozen_stages == 1 else "")
+            warnings.warn(f"model.backbone.frozen_stages={cfg.frozen_stages}: {frozen} stay frozen at their random "
+                          f"initialisation (model.backbone.pretrained is not set; set it, or frozen_stages=-1)", stacklevel=2)
 
     def _freeze(self, frozen_stages: int) -> None:
         modules = ([self.stem] if frozen_stages >= 0 else []) + list(self.stages[: max(frozen_stages, 0)])

@@ -16,7 +16,14 @@ BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "efficientnet_b0",
 @dataclass(frozen=True)
 class BackboneConfig:
     name: str = "resnet101"
-    pretrained: str = ""  # a local checkpoint file (torchvision/timm state dict); "" = random init, no download
+    # A local weights file, read when a run starts (never downloaded); "" = random init. A torchvision /
+    # timm state dict, or an mmdetection / mmdet3d checkpoint (FCOS3D): see ego3rt.pretrained.
+    pretrained: str = ""
+    prefix: str = ""  # the key prefix of the backbone in the file ("backbone.", "img_backbone."); "" = detected
+    allow_partial: bool = False  # load what fits (named in the report) instead of refusing a partial match
+    # The input the weights were trained with; "auto": from the file (mmdet config / caffe in the name:
+    # caffe; a torchvision / timm state dict: imagenet). data.normalization "auto" follows it.
+    weights_normalization: Literal["auto", "caffe", "imagenet"] = "auto"
     dcn_stages: tuple[int, ...] = (3, 4)  # ResNet stages (1..4) whose 3x3 convs are deformable (DCNv2)
     caffe_stride: bool = True  # stride on the 1x1 conv of a bottleneck (caffe) instead of the 3x3 (pytorch)
     frozen_stages: int = 1  # -1 none, 0 stem, k stem + stages 1..k (parameters frozen)
