@@ -21,9 +21,12 @@ BENCHMARKS = {
     "targets": ["bench_targets.py"],
     "train": ["bench_train.py"],
     "eval": ["bench_eval.py"],
+    "deploy": ["bench_deploy.py"],
+    "stages": ["bench_stages.py"],
 }
 QUICK = {"mvaa": ["--fraction", "0.25"], "model": ["--presets", "light,tiny"], "synth": ["--sizes", "352x198", "800x450"],
-         "loader": ["--samples", "8"], "train": ["--steps", "4"], "eval": ["--repeat", "1"]}
+         "loader": ["--samples", "8"], "train": ["--steps", "4"], "eval": ["--repeat", "1"],
+         "deploy": ["--repeats", "3"], "stages": ["--preset", "light"]}
 
 
 def main() -> int:

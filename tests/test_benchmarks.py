@@ -40,3 +40,22 @@ def test_bench_train_runs_the_loop_with_workers(tmp_path: Path) -> None:
     assert [row["variant"] for row in result["rows"]] == ["fp32", "bf16-cl"]
     assert all(row["loop_samples_per_s"] > 0 and row["reference_samples_per_s"] > 0 for row in result["rows"])
     assert len(result["curves"]["bf16-cl"]["loss"]) == 6 and "standard errors apart" in printed
+
+
+@pytest.mark.slow
+def test_bench_deploy_compares_the_inference_routes(tmp_path: Path) -> None:
+    out = tmp_path / "deploy.json"
+    printed = run("bench_deploy.py", "--repeats", "1", "--warmup", "0", "--threads", "1", "--image-size", "96", "64", "--out", str(out))
+    rows = {row["route"]: row for row in json.loads(out.read_text())["rows"]}
+    assert {"eager fp32", "eager fp32 static", "compiled fp32"} <= set(rows) and rows["eager fp32"]["speedup"] == 1.0
+    assert all(row["max_abs_diff"] < 0.1 for name, row in rows.items() if "bf16" not in name)
+    assert "speed-up" in printed
+
+
+@pytest.mark.slow
+def test_bench_stages_reports_every_stage(tmp_path: Path) -> None:
+    out = tmp_path / "stages.json"
+    run("bench_stages.py", "--preset", "tiny", "--precisions", "fp32", "--threads", "1", "--peak-size", "512", "--out", str(out))
+    rows = json.loads(out.read_text())["precisions"]["fp32"]["rows"]
+    assert [r["stage"] for r in rows] == ["backbone", "image encoder", "decoder", "polar->BEV", "BEV encoder", "heads", "total"]
+    assert rows[0]["gflop"] > 0 and rows[-1]["seconds"] >= rows[0]["seconds"]

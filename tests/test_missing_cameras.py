@@ -69,8 +69,9 @@ def test_training_still_refuses_a_sample_without_a_configured_camera(checkpoint,
 def test_one_camera_dropped_degrades_gracefully(tmp_path_factory, tmp_path, capsys) -> None:
     """A model that memorised one sample, scored by the devkit on it with all six cameras and without CAM_BACK.
 
-    Measured (tiny preset, 150 steps): NDS 6 cameras vs 5 in the assertion message; we require the five-camera
-    NDS to keep at least half of the six-camera one.
+    We require the five-camera NDS to keep at least half of the six-camera one (printed with ``-s``). On the
+    demo world's 30 validation samples, the demo-budget tiny model (450 steps) measured NDS 0.262 with six
+    cameras and 0.213 without CAM_BACK (0.81 of it; mAP 0.160 -> 0.126, drivable IoU 0.663 -> 0.627).
     """
     from ego3rt.config import load_run_config
     from ego3rt.synth import generate, load_synth_config
@@ -93,5 +94,7 @@ def test_one_camera_dropped_degrades_gracefully(tmp_path_factory, tmp_path, caps
                      "--out", str(out)]) == 0
         nds[name] = json.loads((out / "metrics.json").read_text())["detection"]["NDS"]
     capsys.readouterr()
+    with capsys.disabled():
+        print(f"\nNDS with six cameras {nds['six']:.3f}, without CAM_BACK {nds['five']:.3f} ({nds['five'] / nds['six']:.2f} of it)")
     assert nds["six"] > 0.3, nds
     assert nds["five"] >= 0.5 * nds["six"], nds

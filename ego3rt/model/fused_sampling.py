@@ -15,10 +15,12 @@ pass (measured in ``benchmarks/bench_mvaa.py``).
 ``group(p)`` comes from ``segments``: consecutive ranges of P that read the same group of maps (in
 MVAA a group is one camera of one sample and a segment its visible (eye, camera) pairs).
 
-In the static formulation without autograd (an exported or compiled inference graph,
-:mod:`ego3rt.model.graph`), segments of one size in group order are sampled as one batch per level
-instead (:func:`_batched_sample_sum`): one ``grid_sample`` per level, not one per (group, level,
-point), and no in-place slice updates; the same sums.
+In the static formulation (:mod:`ego3rt.model.graph`) without autograd, and in any graph that
+``torch.compile`` / ``torch.export`` trace, segments of one size in group order are sampled as one
+batch per level instead (:func:`_batched_sample_sum`, plain autograd ops): one ``grid_sample`` per
+level, not one per (group, level, point), no in-place slice updates, the same sums. A traced training
+step then differentiates it as usual (the unrolled per-group backward of ``_SampleSum`` would be a graph
+of thousands of nodes: 13 minutes of inductor compilation for the tiny preset against about one).
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ def sample_sum(maps: list[Tensor], grids: Tensor, weights: Tensor, segments: lis
     # the gradients back to each input's dtype.
     with torch.autocast(grids.device.type, enabled=False):
         weight, bias = (None, None) if weight is None else (at_least_fp32(weight), at_least_fp32(bias))
-        if uniform and not grad and static_shapes(grids):
+        if uniform and static_shapes(grids) and (not grad or torch.compiler.is_compiling()):
             return _batched_sample_sum([at_least_fp32(f) for f in maps], at_least_fp32(grids), at_least_fp32(weights),
                                        len(segments), weight, bias, wrap_x)
         return _SampleSum.apply(at_least_fp32(grids), at_least_fp32(weights), tuple(segments), wrap_x, weight, bias,
