@@ -19,8 +19,9 @@ In the static formulation (:mod:`ego3rt.model.graph`) without autograd, and in a
 ``torch.compile`` / ``torch.export`` trace, segments of one size in group order are sampled as one
 batch per level instead (:func:`_batched_sample_sum`, plain autograd ops): one ``grid_sample`` per
 level, not one per (group, level, point), no in-place slice updates, the same sums. A traced training
-step then differentiates it as usual (the unrolled per-group backward of ``_SampleSum`` would be a graph
-of thousands of nodes: 13 minutes of inductor compilation for the tiny preset against about one).
+step then differentiates it as usual (the unrolled per-group backward of ``_SampleSum`` makes a much
+larger graph: compiling the tiny preset's training step took 766 s with it and 493 s without, on the
+shared, loaded 2-core CPU).
 """
 
 from __future__ import annotations
