@@ -6,8 +6,15 @@ Worlds: a small synthetic root at the demo image size (352x198); for 1600x900 ei
 existing nuScenes-format root (--paper-root) or a copy of the small root with every image
 upscaled to 1600x900 JPEG and its intrinsics scaled. Training pipeline (defaults): resize by
 (0.9375, 1) (1600x900 -> 1500x900), pad to /32, caffe normalisation, photometric, batch 1.
-Reference in the same run: decoding the same JPEGs in one process (PIL), i.e. the cost a
-loader cannot avoid; the ratio is loader samples/s over decode-only samples/s.
+
+Loaders, each timed in the same run, in turn (the machine's load changes):
+
+    before    the loader before issue 13 (benchmarks/loader_legacy.py): PIL, float HSV in the worker,
+              float32 samples through shared memory: the reference of the ratios
+    gpu path  what training on a GPU uses: workers send uint8 (raw_images=True), the device finishes
+    cpu path  what training on the CPU uses: workers finish the images (OpenCV float HSV)
+
+Decoding alone in one process (PIL and OpenCV) is the cost no loader avoids.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def small_world(folder: Path):
@@ -81,13 +89,40 @@ def decode_only(dataset, samples: int) -> float:
     return done / (time.perf_counter() - start)
 
 
-def loader_rate(cfg, split: str, workers: int, samples: int) -> float:
+def decode_only_opencv(dataset, samples: int) -> float:
+    """samples/s of decoding the sample's images with OpenCV (ego3rt.data.images.read_image, BGR)."""
+    from ego3rt.data.images import read_image
+
+    files = [[(dataset.root / c["filename"], c["hw"]) for c in r["images"]] for r in dataset.records]
+    start, done = time.perf_counter(), 0
+    while done < samples:
+        for paths in files:
+            for p, hw in paths:
+                read_image(p, hw, order="bgr")
+            done += 1
+            if done == samples:
+                break
+    return done / (time.perf_counter() - start)
+
+
+def make_dataset(cfg, split: str, kind: str):
+    from ego3rt.data import NuScenesDataset
+    from loader_legacy import LegacyDataset
+
+    if kind == "before":
+        return LegacyDataset(cfg, split, train=True)
+    return NuScenesDataset(cfg, split, train=True, raw_images=kind == "gpu path")
+
+
+def loader_rate(cfg, split: str, workers: int, samples: int, kind: str = "gpu path") -> float:
     """samples/s of build_loader(train=True, batch 1) after the first batch (worker start-up excluded)."""
     from ego3rt.data import build_loader
 
-    loader = build_loader(cfg, split, train=True, batch_size=1, workers=workers)
-    done, start = -1, None
+    loader = build_loader(cfg, split, train=True, batch_size=1, workers=workers, dataset=make_dataset(cfg, split, kind))
+    done, start, epoch = -1, None, 0
     while done < samples:
+        loader.sampler.set_epoch(epoch)  # a new order (and new draws) each pass
+        epoch += 1
         for _ in loader:
             done += 1
             if done == 0:
@@ -125,18 +160,27 @@ def main() -> int:
         rows = []
         for name, cfg in settings.items():
             dataset = NuScenesDataset(cfg, cfg.data.train_split, train=True)  # builds the index, untimed
-            reference = decode_only(dataset, args.samples)
+            reference, reference_cv = decode_only(dataset, args.samples), decode_only_opencv(dataset, args.samples)
             for workers in (1, 2):
-                rate = loader_rate(cfg, cfg.data.train_split, workers, args.samples)
-                rows.append({"setting": name, "workers": workers, "cameras": len(cfg.data.cameras), "samples_per_s": rate,
-                             "decode_only_samples_per_s": reference, "ratio_to_decode_only": rate / reference})
+                rates = {kind: loader_rate(cfg, cfg.data.train_split, workers, args.samples, kind) for kind in KINDS}
+                for kind in KINDS:
+                    rows.append({"setting": name, "loader": kind, "workers": workers, "cameras": len(cfg.data.cameras),
+                                 "samples_per_s": rates[kind], "ratio_to_before": rates[kind] / rates["before"],
+                                 "decode_only_pil_samples_per_s": reference, "decode_only_opencv_samples_per_s": reference_cv})
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f"{'setting':<28} {'workers':>7} {'samples/s':>10} {'decode-only/s':>14} {'ratio':>6}")
+    print(f"{'setting':<28} {'loader':<9} {'workers':>7} {'samples/s':>10} {'x before':>9} {'decode PIL/s':>13} {'decode cv2/s':>13}")
     for r in rows:
-        print(f"{r['setting']:<28} {r['workers']:>7} {r['samples_per_s']:>10.2f} {r['decode_only_samples_per_s']:>14.2f} {r['ratio_to_decode_only']:>6.2f}")
+        print(f"{r['setting']:<28} {r['loader']:<9} {r['workers']:>7} {r['samples_per_s']:>10.2f} {r['ratio_to_before']:>9.2f} "
+              f"{r['decode_only_pil_samples_per_s']:>13.2f} {r['decode_only_opencv_samples_per_s']:>13.2f}")
+    from ego3rt.data.loader import default_workers
+
+    print(f"default workers per rank here (train.workers=-1): {default_workers()}")
     print(f"wrote {write_json(args.out, finite_json({'benchmark': 'loader', 'rows': rows}), indent=2)}")
     return 0
+
+
+KINDS = ("before", "gpu path", "cpu path")
 
 
 if __name__ == "__main__":

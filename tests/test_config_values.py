@@ -27,7 +27,7 @@ BAD = [
     ("train.min_lr=1", "train.min_lr", "a number in [0, 0.001], got 1.0"),
     ("train.backbone_lr_mult=-0.1", "train.backbone_lr_mult", "a number >= 0, got -0.1"),
     ("train.seed=-1", "train.seed", "an integer >= 0, got -1"),
-    ("train.workers=-1", "train.workers", "an integer >= 0, got -1"),
+    ("train.workers=-2", "train.workers", "an integer >= -1, got -2"),
     ("train.loss.seg_weights=[1, 1, -1, 1, 1]", "train.loss.seg_weights", ""),  # LossConfig words its own range
     ("eval.batch_size=0", "eval.batch_size", "a positive integer, got 0"),
     ("eval.max_boxes_per_sample=501", "eval.max_boxes_per_sample", "at most 500"),

@@ -299,9 +299,9 @@ def test_photometric_steps_follow_mmdet() -> None:
     """Brightness alone adds a constant; hue alone keeps grey pixels grey and rotates a red one; all stay in [0, 255]."""
     from types import SimpleNamespace
 
-    from ego3rt.data.images import photometric
+    from ego3rt.data.raw_images import draw_photometric, photometric
 
-    image = np.array([[[255, 0, 0], [128, 128, 128]]], dtype=np.uint8)  # h w 3: a red and a grey pixel
+    image = torch.tensor([[[255.0, 128.0]], [[0.0, 128.0]], [[0.0, 128.0]]])  # 3 h w RGB: a red and a grey pixel
     cfg = SimpleNamespace(brightness=32.0, contrast=0.5, saturation=0.5, hue=18.0)
 
     class Draws(random.Random):
@@ -317,19 +317,76 @@ def test_photometric_steps_follow_mmdet() -> None:
         def uniform(self, a, b):
             return b
 
-    brighter = photometric(image, cfg, Draws([0.1, 0.9, 0.9, 0.9, 0.9]))  # brightness only (+32)
-    np.testing.assert_allclose(brighter[0, 1], [160.0] * 3)
-    hue = photometric(image, cfg, Draws([0.9, 0.9, 0.9, 0.1, 0.9]))  # hue only (+18 deg), contrast last: no
-    np.testing.assert_allclose(hue[0, 1], [128.0] * 3, atol=0.5)
-    r, g, b = hue[0, 0].tolist()
-    assert r == pytest.approx(255, abs=1) and b == pytest.approx(0, abs=1) and g == pytest.approx(255 * 18 / 60, abs=2)
-    assert hue.dtype == np.float32
-    both = photometric(image, cfg, Draws([0.1, 0.1, 0.1, 0.9, 0.9]))  # brightness + 32 then contrast * 1.5, saturating
-    np.testing.assert_allclose(both[0, 1], [240.0] * 3)
-    np.testing.assert_allclose(both[0, 0], [255.0, 48.0, 48.0])
+    def distort(answers, rgb: bool = True) -> torch.Tensor:
+        params = torch.tensor([[draw_photometric(cfg, Draws(answers))]])  # 1 1 5
+        x = image if rgb else image.flip(0)
+        out = photometric(x[None, None], params, rgb_order=rgb)[0, 0]
+        return out if rgb else out.flip(0)
+
+    brighter = distort([0.1, 0.9, 0.9, 0.9, 0.9])  # brightness only (+32)
+    torch.testing.assert_close(brighter[:, 0, 1], torch.full((3,), 160.0))
+    hue = distort([0.9, 0.9, 0.9, 0.1, 0.9])  # hue only (+18 deg), contrast last: no
+    torch.testing.assert_close(hue[:, 0, 1], torch.full((3,), 128.0))
+    r, g, b = hue[:, 0, 0].tolist()
+    assert r == pytest.approx(255) and b == pytest.approx(0, abs=1e-4) and g == pytest.approx(255 * 18 / 60)
+    torch.testing.assert_close(distort([0.9, 0.9, 0.9, 0.1, 0.9], rgb=False), hue)  # the same in BGR
+    both = distort([0.1, 0.1, 0.1, 0.9, 0.9])  # brightness + 32 then contrast * 1.5, saturating
+    torch.testing.assert_close(both[:, 0, 1], torch.full((3,), 240.0))
+    torch.testing.assert_close(both[:, 0, 0], torch.tensor([255.0, 48.0, 48.0]))
+    untouched = distort([0.9, 0.9, 0.9, 0.9, 0.9])
+    assert torch.equal(untouched, image)  # no HSV round trip when no HSV step is drawn
     for seed in range(8):
-        out = photometric(image, cfg, random.Random(seed))
-        assert out.shape == image.shape and out.min() >= 0 and out.max() <= 255
+        params = torch.tensor([[draw_photometric(cfg, random.Random(seed))]])
+        out = photometric(image[None, None], params, rgb_order=True)
+        assert out.shape == (1, 1, 3, 1, 2) and out.min() >= 0 and out.max() <= 255
+
+
+def test_hsv_round_trip_is_the_identity() -> None:
+    from ego3rt.data.raw_images import hsv_to_rgb, rgb_to_hsv
+
+    rgb = torch.randint(0, 256, (2, 3, 17, 19)).float()
+    rgb[0, :, 0, 0] = torch.tensor([255.0, 0.0, 0.0])
+    rgb[0, :, 0, 1] = 77.0  # grey: no hue
+    torch.testing.assert_close(hsv_to_rgb(*rgb_to_hsv(rgb)), rgb, atol=1e-3, rtol=0)
+
+
+@pytest.mark.parametrize("style", ["caffe", "imagenet"])
+def test_the_gpu_and_cpu_kernels_of_the_photometric_distortion_agree(style: str) -> None:
+    from types import SimpleNamespace
+
+    from ego3rt.data.raw_images import RawImages, draw_photometric
+
+    cfg = SimpleNamespace(brightness=32.0, contrast=0.5, saturation=0.5, hue=18.0)
+    generator = torch.Generator().manual_seed(0)
+    pixels = torch.randint(0, 256, (2, 3, 20, 24, 3), dtype=torch.uint8, generator=generator)
+    pixels[1, 2] = 0  # a missing camera
+    content = torch.tensor([[[20, 24], [17, 24], [20, 19]], [[20, 24], [11, 13], [0, 0]]])
+    for b in range(2):
+        for n in range(3):
+            h, w = content[b, n].tolist()
+            pixels[b, n, h:] = 0
+            pixels[b, n, :, w:] = 0
+    params = torch.tensor([[draw_photometric(cfg, random.Random(10 * b + n)) for n in range(3)] for b in range(2)])
+    raw = RawImages(pixels, content, params, style)
+    gpu, cpu = raw.finish("torch"), raw.finish("opencv")
+    assert gpu.shape == cpu.shape == (2, 3, 3, 20, 24) and (cpu[1, 2] == 0).all() and (cpu[0, 1, :, 17:] == 0).all()
+    tolerance = 1e-2 if style == "caffe" else 1e-4  # a hundredth of a grey level
+    torch.testing.assert_close(gpu, cpu, atol=tolerance, rtol=0)
+
+
+def test_raw_images_finished_on_the_device_equal_the_finished_samples(world: Path) -> None:
+    """Without photometric draws, uint8 images finished by Batch.to are the float images of a plain dataset, bit for bit."""
+    for extra in (("data.photometric=false",), ("data.normalization=imagenet", "data.photometric=false")):
+        cfg = handmade_config(world, *extra)
+        plain = NuScenesDataset(cfg, "hm_train", train=True)
+        raw = NuScenesDataset(cfg, "hm_train", train=True, raw_images=True)
+        a = collate([plain[(0, 7)], plain[(1, 8)]])
+        b = collate([raw[(0, 7)], raw[(1, 8)]])
+        assert b.images is None and b.raw.pixels.dtype == torch.uint8
+        assert torch.equal(b.to("cpu").images, a.images)
+    cfg = handmade_config(world)  # photometric on: the same draws give the same images either way
+    assert torch.equal(NuScenesDataset(cfg, "hm_train", train=True, raw_images=True)[(0, 7)].to("cpu").images,
+                       NuScenesDataset(cfg, "hm_train", train=True)[(0, 7)].images)
 
 
 def test_normalize_into_equals_normalize() -> None:
@@ -396,25 +453,23 @@ def test_distributed_sampler_under_an_initialised_group(world: Path) -> None:
         build_loader(handmade_config(world), "hm_train", train=True, batch_size=1, distributed=True)
 
 
-def test_map_targets_in_worker_processes_equal_the_serial_ones(world: Path) -> None:
-    from ego3rt.data.index import _rasterise_all
-    from ego3rt.data.tables import open_map
+def test_index_workers_give_the_serial_records_and_map_targets(tiny_world) -> None:
+    from ego3rt.config import load_run_config
+    from ego3rt.data.index import _index_samples
+    from ego3rt.data.tables import open_map, open_nuscenes
 
-    cfg = handmade_config(world)
-    record = NuScenesDataset(cfg, "hm_train", train=False).records[0]
-    apis = {LOCATION: open_map(world, LOCATION, record["log_token"])}
-    pose = record["global_from_bev"].numpy()
-    jobs = []
-    for k in range(64):  # the ego moving along a line, turning
-        moved = pose.copy()
-        moved[:2, 3] += [0.3 * k, -0.2 * k]
-        c, s = np.cos(0.02 * k), np.sin(0.02 * k)
-        moved[:2, :2] = moved[:2, :2] @ np.array([[c, -s], [s, c]])
-        jobs.append((LOCATION, moved))
-    serial = list(_rasterise_all(apis, jobs, cfg.grid.seg, workers=1))
-    parallel = list(_rasterise_all(apis, jobs, cfg.grid.seg, workers=2))
-    assert len(parallel) == 64 and all(np.array_equal(a, b) for a, b in zip(serial, parallel))
-    assert len({a.tobytes() for a in serial}) > 32  # the poses really differ
+    cfg = load_run_config("tiny", [f"data.dataroot={tiny_world.dataroot}", f"data.version={tiny_world.version}"])
+    nusc = open_nuscenes(tiny_world.dataroot, tiny_world.version)
+    tokens = [s["token"] for s in nusc.sample] * 8  # 64 jobs: enough to fork
+    maps = {"boston-seaport": open_map(tiny_world.dataroot, "boston-seaport", "log")}
+    state = dict(nusc=nusc, maps=maps, cameras=cfg.data.cameras, det_grid=cfg.grid.det, seg_grid=cfg.grid.seg, allow_missing=False)
+    serial = list(_index_samples(tokens, 1, "serial", **state))
+    parallel = list(_index_samples(tokens, 2, "parallel", **state))
+    assert len(parallel) == 64 and all(status == "ok" for status, _, _ in parallel)
+    for (_, a, map_a), (_, b, map_b) in zip(serial, parallel):
+        assert np.array_equal(map_a, map_b) and a["token"] == b["token"]
+        assert torch.equal(a["boxes"], b["boxes"]) and torch.equal(a["images"][3]["bev_from_cam"], b["images"][3]["bev_from_cam"])
+    assert len({m.tobytes() for _, _, m in serial}) == len(nusc.sample)  # the poses really differ
 
 
 def test_collate_pads_different_image_sizes(world: Path) -> None:

@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from ego3rt.config import load_run_config
     from ego3rt.data.index import load_index
 
@@ -37,9 +39,13 @@ def run(args: argparse.Namespace) -> int:
         from ego3rt.eval.devkit import guess_version
 
         cfg = load_run_config(args.config, [*overrides, f"data.version={guess_version(args.data)}"])
+    cfg = replace(cfg, data=replace(cfg.data, index_required=False))  # this command is how the index comes to be
     splits = args.split or [cfg.data.train_split, cfg.data.val_split]
     for split in splits:
-        index = load_index(cfg, split, skip_bad=args.skip_bad or cfg.data.skip_bad, rebuild=args.rebuild)
+        # Training needs every camera of every sample; other splits are indexed as evaluation reads
+        # them, a sample lacking cameras keeping their slots masked.
+        index = load_index(cfg, split, skip_bad=args.skip_bad or cfg.data.skip_bad, rebuild=args.rebuild,
+                           allow_missing=split != cfg.data.train_split)
         boxes = sum(len(r["boxes"]) for r in index.records)
         state = "built" if index.built else "cached"
         maps = "with map targets" if index.maps is not None else "without map targets"

@@ -14,8 +14,9 @@ import torch
 from torch.utils.data import Dataset
 
 from ego3rt.data.batch import Sample
-from ego3rt.data.images import normalize_into, photometric, plan_geometry, read_image
+from ego3rt.data.images import plan_geometry, read_image
 from ego3rt.data.index import Index, load_index
+from ego3rt.data.raw_images import IDENTITY, RawImages, draw_photometric, image_buffer
 from ego3rt.errors import UserError
 from ego3rt.geometry.camera_rig import CameraRig
 
@@ -30,9 +31,13 @@ class NuScenesDataset(Dataset):
     allow_missing_cameras (evaluation and inference): a sample lacking some of ``data.cameras``
     keeps their slots as padding cameras (zero image, ``valid`` False), with one warning naming
     them, instead of raising UserError; every sample then has ``len(data.cameras)`` camera slots.
+    raw_images: samples carry :class:`ego3rt.data.raw_images.RawImages` (uint8, photometric
+    parameters) and ``images`` None; ``Sample.to`` / ``Batch.to(device)`` finish them on the
+    device. Otherwise ``images`` are finished here (the same values).
     """
 
-    def __init__(self, cfg, split: str, train: bool, skip_bad: bool = False, allow_missing_cameras: bool = False) -> None:
+    def __init__(self, cfg, split: str, train: bool, skip_bad: bool = False, allow_missing_cameras: bool = False,
+                 raw_images: bool = False) -> None:
         if cfg.data.normalization == "auto":  # a config not made by load_run_config
             from ego3rt.pretrained import resolve_normalization
 
@@ -41,6 +46,7 @@ class NuScenesDataset(Dataset):
                 raise UserError(f"model.backbone.pretrained: no such file {cfg.model.backbone.pretrained!r} "
                                 f"(data.normalization 'auto' follows it)")
         self.cfg = cfg
+        self.raw_images = raw_images
         self.split = split
         self.train = train
         self.skip_bad = skip_bad or cfg.data.skip_bad
@@ -90,19 +96,32 @@ class NuScenesDataset(Dataset):
         size = (max(g.padded_hw[0] for g in geometries), max(g.padded_hw[1] for g in geometries))
         slots = record.get("slots", list(range(len(geometries))))  # camera slot of each image
         n_slots = len(data.cameras) if "slots" in record else len(geometries)
-        images = torch.zeros(n_slots, 3, *size)  # n 3 h w, zero padding on the right and bottom (and missing slots)
+        # Decoded in OpenCV's BGR (kept for caffe), resized once straight into the uint8 buffer
+        # (padding and missing slots zero); the float work is RawImages.finish.
+        style = data.normalization
+        pixels = image_buffer((n_slots, *size, 3), torch.uint8, shared=self.raw_images)  # n h w 3
+        content = torch.zeros(n_slots, 2, dtype=torch.long)  # n 2: each image's (h, w) before padding
+        params = torch.tensor([IDENTITY] * n_slots) if self.train and data.photometric else None  # n 5
         intrinsics, poses = torch.eye(3).repeat(n_slots, 1, 1), torch.eye(4).repeat(n_slots, 1, 1)
         valid = torch.zeros(1, n_slots, dtype=torch.bool)
+        order = "rgb" if style == "imagenet" else "bgr"
         for slot, cam, geometry in zip(slots, record["images"], geometries):
-            image = geometry.apply(read_image(self.root / cam["filename"], cam["hw"]))  # hc wc 3
-            if self.train and data.photometric:
-                image = photometric(image, data, rng)
-            normalize_into(images[slot], image, data.normalization)
+            buffer = pixels[slot].numpy()  # h w 3, a view
+            h, w = geometry.apply(read_image(self.root / cam["filename"], cam["hw"], order=order), out=buffer).shape[:2]
+            buffer[h:] = 0
+            buffer[:h, w:] = 0
+            content[slot] = torch.tensor([h, w])
+            if params is not None:
+                params[slot] = torch.tensor(draw_photometric(data, rng))
             intrinsics[slot], poses[slot], valid[0, slot] = geometry.intrinsics(cam["intrinsic"]), cam["bev_from_cam"], True
+        pixels[~valid[0]] = 0
+        raw = RawImages(pixels[None], content[None], None if params is None else params[None], style)
+        images = None if self.raw_images else raw.finish()[0]
         cameras = CameraRig(intrinsics=intrinsics[None], ego_from_cam=poses[None], image_size=size, valid=valid)  # 1 n
         maps = self.index.map_of(i)
         return Sample(
             images=images,
+            raw=raw if self.raw_images else None,
             cameras=cameras,
             boxes=record["boxes"].float(),
             labels=record["labels"].clone(),

@@ -1,4 +1,5 @@
-"""Camera images: decode, resize / crop / pad with the intrinsics updated, photometric distortion, normalisation.
+"""Camera images: decode, resize / crop / pad with the intrinsics updated, normalisation
+(the photometric distortion and the normalisation of training batches: :mod:`ego3rt.data.raw_images`).
 
 Geometry (pixels as in :mod:`ego3rt.geometry`, continuous, centres at i + 0.5)::
 
@@ -28,21 +29,44 @@ IMAGENET_RGB_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_RGB_STD = (0.229, 0.224, 0.225)
 
 
-def read_image(path: str | Path, expected_hw: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 RGB; UserError naming the file if it is missing, corrupt or not expected_hw."""
+def read_image(path: str | Path, expected_hw: tuple[int, int], order: str = "rgb") -> np.ndarray:
+    """(H, W, 3) uint8 in channel ``order`` ("rgb" or "bgr", the decoder's own and the cheaper one);
+    UserError naming the file if it is missing, corrupt or not expected_hw.
+
+    Decoded by OpenCV's libjpeg-turbo / libpng (faster than PIL, the same pixels for a baseline
+    JPEG), EXIF orientation ignored as PIL does, grey images expanded to three channels.
+    """
+    import cv2
+
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise UserError(f"{path}: missing image file") from None
+    except (IsADirectoryError, PermissionError) as error:
+        raise UserError(f"{path}: cannot read the image ({error.strerror})") from None
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION) if data.size else None
+    if image is None:
+        raise UserError(f"{path}: corrupt image (cannot be decoded: {_decode_failure(path)})")
+    if image.shape[:2] != tuple(expected_hw):
+        h, w = image.shape[:2]
+        raise UserError(f"{path}: image is {w}x{h}, expected {expected_hw[1]}x{expected_hw[0]} from its sample_data")
+    if order == "rgb":
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    elif order != "bgr":
+        raise ValueError(f"order: expected 'rgb' or 'bgr', got {order!r}")
+    return image
+
+
+def _decode_failure(path: str | Path) -> str:
+    """Why an image does not decode, in PIL's words (only asked once OpenCV has failed)."""
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(path) as file:
-            image = np.array(file.convert("RGB"))  # writable, for torch.from_numpy
-    except FileNotFoundError:
-        raise UserError(f"{path}: missing image file") from None
+            file.load()
     except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as error:
-        raise UserError(f"{path}: corrupt image (cannot be decoded: {str(error).splitlines()[0] if str(error) else type(error).__name__})") from None
-    if image.shape[:2] != tuple(expected_hw):
-        h, w = image.shape[:2]
-        raise UserError(f"{path}: image is {w}x{h}, expected {expected_hw[1]}x{expected_hw[0]} from its sample_data")
-    return image
+        return str(error).splitlines()[0] if str(error) else type(error).__name__
+    return "not an image OpenCV reads"
 
 
 @dataclass(frozen=True)
@@ -69,22 +93,34 @@ class ImageGeometry:
         out[..., 1, 2] -= self.top
         return out
 
-    def apply(self, image: np.ndarray) -> np.ndarray:
+    def apply(self, image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(H0, W0, 3) -> (Hc, Wc, 3) resized and cropped (a view when nothing is resized); padding comes later.
 
+        ``out``: a (>= Hc, >= Wc, 3) uint8 array (rows may be padded) to write into instead, resizing
+        straight into it when nothing is cropped; its top-left (Hc, Wc, 3) view is returned.
         OpenCV's INTER_LINEAR / INTER_AREA sample at pixel centres (u' + 0.5 = sx (u + 0.5)), the
-        convention the intrinsics above assume; INTER_AREA (box filter) when shrinking.
+        convention the intrinsics above assume; INTER_AREA (box filter) only when shrinking below
+        half size, where bilinear sampling would skip pixels (a third of its cost above).
         """
         import cv2
 
         if image.shape[:2] != self.source_hw:
             raise ValueError(f"image: expected ({self.source_hw[0]}, {self.source_hw[1]}, 3), got {image.shape}")
-        if self.resized_hw != self.source_hw:
-            shrink = self.resized_hw[0] <= self.source_hw[0] and self.resized_hw[1] <= self.source_hw[1]
-            interpolation = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-            image = cv2.resize(image, (self.resized_hw[1], self.resized_hw[0]), interpolation=interpolation)
         h, w = self.cropped_hw
-        return image[self.top:self.top + h, self.left:self.left + w]
+        target = None if out is None else out[:h, :w]
+        if self.resized_hw != self.source_hw:
+            sx, sy = self.scale
+            interpolation = cv2.INTER_AREA if min(sx, sy) < 0.5 else cv2.INTER_LINEAR
+            direct = target is not None and self.cropped_hw == self.resized_hw
+            image = cv2.resize(image, (self.resized_hw[1], self.resized_hw[0]), dst=target if direct else None,
+                               interpolation=interpolation)
+            if direct:
+                return target
+        image = image[self.top:self.top + h, self.left:self.left + w]
+        if target is None:
+            return image
+        target[...] = image
+        return target
 
 
 def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random.Random | None = None) -> ImageGeometry:
@@ -108,49 +144,6 @@ def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random
     return ImageGeometry(tuple(source_hw), resized, left, top, cropped, padded)
 
 
-def photometric(image: np.ndarray, data_cfg, rng: random.Random | None = None) -> np.ndarray:
-    """(H, W, 3) uint8 RGB -> RGB in [0, 255] (uint8, or float32 after the HSV steps), as mmdet's PhotoMetricDistortion.
-
-    Each step with probability 1/2, in this order: brightness + U(-b, b); contrast * U(1 - c, 1 + c)
-    (before or after the colour steps, at random); in HSV (OpenCV, float): saturation *
-    U(1 - s, 1 + s), hue + U(-h, h) degrees (wrapping). Unlike mmdet, values are clipped to
-    [0, 255] after each step. The geometry is never touched.
-    """
-    import cv2
-
-    rng = rng or random
-    brightness = rng.uniform(-data_cfg.brightness, data_cfg.brightness) if rng.random() < 0.5 else 0.0
-    contrast_first = rng.random() < 0.5
-    alpha, beta = 1.0, brightness
-    if contrast_first and rng.random() < 0.5:
-        factor = rng.uniform(1 - data_cfg.contrast, 1 + data_cfg.contrast)
-        alpha, beta = factor, brightness * factor  # (x + b) * a in one saturating pass
-    x = cv2.convertScaleAbs(image, alpha=alpha, beta=beta) if (alpha, beta) != (1.0, 0.0) else image
-    saturate, shift = rng.random() < 0.5, rng.random() < 0.5
-    if saturate or shift:
-        hsv = cv2.cvtColor(x.astype(np.float32), cv2.COLOR_RGB2HSV)  # h in [0, 360), s in [0, 1], v in [0, 255]
-        if saturate:
-            s = hsv[..., 1]
-            s *= rng.uniform(1 - data_cfg.saturation, 1 + data_cfg.saturation)
-            np.minimum(s, 1.0, out=s)
-        if shift:
-            h = hsv[..., 0]
-            h += rng.uniform(-data_cfg.hue, data_cfg.hue)
-            h[h >= 360] -= 360
-            h[h < 0] += 360
-        x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)  # within [0, 255] up to rounding
-        np.maximum(x, 0, out=x)
-        np.minimum(x, 255, out=x)
-    if not contrast_first and rng.random() < 0.5:
-        factor = rng.uniform(1 - data_cfg.contrast, 1 + data_cfg.contrast)
-        if x.dtype == np.uint8:
-            x = cv2.convertScaleAbs(x, alpha=factor)
-        else:
-            x *= factor
-            np.minimum(x, 255, out=x)
-    return x
-
-
 def _mean_std(style: str) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...], float]:
     """(source RGB channel of each output channel, mean, std, input scale) of a normalisation style."""
     if style == "caffe":
@@ -167,22 +160,23 @@ def normalize(images: Tensor, style: str) -> Tensor:
     return (x - x.new_tensor(mean)[:, None, None]) / x.new_tensor(std)[:, None, None]
 
 
-def normalize_into(out: Tensor, image: np.ndarray, style: str) -> Tensor:
-    """Write (H, W, 3) RGB (uint8 or float) normalised into the top-left of ``out`` (3, Hp, Wp) float32; the rest is left as is.
+def normalize_into(out: Tensor, image: np.ndarray, style: str, order: str = "rgb") -> Tensor:
+    """Write (H, W, 3) uint8 or float (channel ``order`` "rgb" or "bgr") normalised into the top-left of
+    ``out`` (3, Hp, Wp) float32; the rest is left as is.
 
-    The same values as :func:`normalize`, without intermediate full-size copies.
+    The same values as :func:`normalize`, without intermediate full-size copies: one pass per plane.
     """
-    order, mean, std, scale = _mean_std(style)
+    channels, mean, std, scale = _mean_std(style)
+    if order == "bgr":
+        channels = tuple(2 - k for k in channels)
     h, w = image.shape[:2]
-    source = torch.from_numpy(np.ascontiguousarray(image))
-    for c, k in enumerate(order):
-        plane = out[c, :h, :w]
-        plane.copy_(source[..., k])
-        if scale != 1.0:
-            plane.mul_(scale)
-        plane.sub_(mean[c])
-        if std[c] != 1.0:
-            plane.div_(std[c])
+    planes = out[:, :h, :w].numpy()  # c h w, a view of out
+    for c, k in enumerate(channels):
+        plane = planes[c]
+        np.subtract(image[..., k], mean[c] / scale, out=plane, dtype=np.float32)  # (x - mean / s)
+        factor = scale / std[c]
+        if factor != 1.0:
+            plane *= factor  # (x - mean / s) * s / std = (x * s - mean) / std
     return out
 
 

@@ -8,11 +8,16 @@ along the last axis, memory-mapped by every worker). ``<cache>`` is ``data.cache
 The fingerprint covers the size and mtime of every table (and ``splits.json`` and the map
 files), the dataroot, version, split, grid and cameras. A changed table or grid gives another
 folder, so a stale index is never read; the fingerprint stored inside is checked again on load.
-A folder appears only complete (written to a temporary name, then renamed).
+A folder appears only complete (written to a temporary name, then renamed). Processes that need
+the same missing index (the ranks of ``torchrun``, two runs on one root) take turns on a lock
+file beside it (``.<folder>.lock``, ``fcntl.flock``): one builds, the others then read it. With
+``data.index_required`` a missing index is an error telling the user to run ``ego3rt index``
+(which, on a cluster, runs once before the training job instead of inside it).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import io
@@ -106,10 +111,21 @@ def _report_skipped(skipped: list[str], total: int, skip_bad: bool, where: Path)
     warnings.warn(f"skip_bad: skipped {len(skipped)} of {total} samples with bad input (first: {skipped[0]}); index {where}", stacklevel=3)
 
 
+_LOADED: dict[tuple[str, str], tuple[Any, Index]] = {}  # (folder, fingerprint) -> (index.pt's stat, index)
+
+
 def _load(path: Path, expected: str) -> Index | None:
+    """The index in ``path`` if it is complete and of ``expected``; read once per process (then shared,
+    read-only: the training and validation datasets of every evaluation reuse it)."""
     file = path / "index.pt"
-    if not file.is_file():
+    try:
+        st = file.stat()
+    except OSError:
         return None
+    stamp = (st.st_size, st.st_mtime_ns, st.st_ino)
+    key = (str(path), expected)
+    if key in _LOADED and _LOADED[key][0] == stamp:
+        return _LOADED[key][1]
     try:
         data = torch.load(file, weights_only=True)
     except Exception:  # noqa: BLE001 - an unreadable cache is rebuilt, never trusted
@@ -117,15 +133,52 @@ def _load(path: Path, expected: str) -> Index | None:
     if data.get("fingerprint") != expected or data.get("format") != INDEX_FORMAT:
         return None
     maps = np.load(path / "maps.npy", mmap_mode="r") if data["has_maps"] else None
-    return Index(data["records"], maps, tuple(data["map_hw"]), path, list(data["skipped"]), built=False)
+    index = Index(data["records"], maps, tuple(data["map_hw"]), path, list(data["skipped"]), built=False)
+    _LOADED.pop(key, None)
+    _LOADED[key] = (stamp, index)
+    while len(_LOADED) > 4:  # the latest few only (training and validation): a session over many roots does not grow
+        _LOADED.pop(next(iter(_LOADED)))
+    return index
 
 
-_POOL_STATE: dict[str, Any] = {}  # what forked map workers inherit: {"maps": {location: NuScenesMap}, "grid": BevGrid}
+_POOL_STATE: dict[str, Any] = {}  # what forked index workers inherit (see _index_samples)
 
 
-def _rasterise(job: tuple[str, np.ndarray]) -> np.ndarray:
-    location, pose = job
-    return np.packbits(map_targets(_POOL_STATE["maps"][location], pose, _POOL_STATE["grid"]), axis=-1)
+def _plain(value: Any) -> Any:
+    """Tensors as NumPy arrays, recursively (a worker's record travels back as plain pickles, no shared memory)."""
+    if isinstance(value, torch.Tensor):
+        return ("tensor", value.numpy())
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _tensors(value: Any) -> Any:
+    if isinstance(value, tuple) and len(value) == 2 and value[0] == "tensor":
+        return torch.from_numpy(value[1])
+    if isinstance(value, dict):
+        return {k: _tensors(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_tensors(v) for v in value]
+    return value
+
+
+def _index_one(token: str) -> tuple[str, Any, np.ndarray | None]:
+    """("ok", record, packed map masks or None) or ("bad", message, None) of one sample."""
+    state = _POOL_STATE
+    try:
+        record = sample_record(state["nusc"], token, state["cameras"], state["det_grid"], state["allow_missing"])
+        packed = None
+        if state["maps"] is not None:
+            nusc_map = state["maps"][record["location"]]
+            if isinstance(nusc_map, UserError):
+                raise nusc_map
+            packed = np.packbits(map_targets(nusc_map, record["global_from_bev"].numpy(), state["seg_grid"]), axis=-1)
+        return "ok", _plain(record) if state["forked"] else record, packed
+    except UserError as error:
+        return "bad", str(error), None
 
 
 def _ignore_interrupts() -> None:
@@ -135,21 +188,34 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _rasterise_all(map_apis: dict, jobs: list[tuple[str, np.ndarray]], grid, workers: int):
-    """Packed map masks of every (location, global_from_bev) job, in order; in forked processes when many."""
+def _index_samples(tokens: list[str], workers: int, desc: str, **state: Any):
+    """(status, record or message, packed maps) of every token, in order; in forked processes when many.
+
+    The workers inherit the devkit's tables and the maps (copy on write; ``gc.freeze`` keeps the
+    children's garbage collector from touching, hence copying, the parent's objects) and send
+    back plain records. ``workers``: ``data.index_workers`` (0: one per CPU, at most 16).
+    """
+    import gc
     import multiprocessing
 
     from tqdm import tqdm
 
     workers = workers or min(16, os.cpu_count() or 1)
-    _POOL_STATE.update(maps=map_apis, grid=grid)
-    progress = dict(total=len(jobs), desc="map targets", disable=len(jobs) < 200, leave=False)
+    forked = workers > 1 and len(tokens) >= 64 and "fork" in multiprocessing.get_all_start_methods()
+    _POOL_STATE.update(state, forked=forked)
+    progress = dict(total=len(tokens), desc=desc, disable=len(tokens) < 200, leave=False)
     try:
-        if workers <= 1 or len(jobs) < 64 or "fork" not in multiprocessing.get_all_start_methods():
-            yield from tqdm(map(_rasterise, jobs), **progress)
+        if not forked:
+            yield from tqdm(map(_index_one, tokens), **progress)
             return
-        with multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_interrupts) as pool:
-            yield from tqdm(pool.imap(_rasterise, jobs, chunksize=4), **progress)
+        gc.collect()
+        gc.freeze()
+        try:
+            with multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_interrupts) as pool:
+                for status, value, packed in tqdm(pool.imap(_index_one, tokens, chunksize=8), **progress):
+                    yield status, _tensors(value) if status == "ok" else value, packed
+        finally:
+            gc.unfreeze()
     finally:
         _POOL_STATE.clear()
 
@@ -183,7 +249,7 @@ def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False, 
     index = _load(final, expected)
     if index is None:
         raise UserError(f"{final}: the index just written cannot be read back")
-    index.built = True
+    index = dataclasses.replace(index, built=True)
     _report_skipped(skipped, total, skip_bad, final)
     return index
 
@@ -216,22 +282,29 @@ def _write(cfg, split: str, skip_bad: bool, expected: str, tmp: Path, allow_miss
     if use_maps:
         shape = (len(tokens), len(MAP_CLASSES), map_hw[0], (map_hw[1] + 7) // 8)
         maps = np.lib.format.open_memmap(tmp / "maps.npy", mode="w+", dtype=np.uint8, shape=shape)
-    records, skipped, map_apis = [], [], {}
-    for token in tqdm(tokens, desc=f"index {split}", disable=len(tokens) < 200, leave=False):
-        try:
-            record = sample_record(nusc, token, cfg.data.cameras, cfg.grid.det, allow_missing)
-            if maps is not None and record["location"] not in map_apis:
-                map_apis[record["location"]] = open_map(root, record["location"], record["log_token"])
-        except UserError as error:
+    map_apis: dict[str, Any] | None = None
+    if use_maps:  # every location of the split's logs, opened before the workers fork (a failure: those samples)
+        map_apis = {}
+        for token in tokens:
+            log = nusc.get("log", nusc.get("scene", nusc.get("sample", token)["scene_token"])["log_token"])
+            if log["location"] not in map_apis:
+                try:
+                    map_apis[log["location"]] = open_map(root, log["location"], log["token"])
+                except UserError as error:
+                    map_apis[log["location"]] = error
+    records, skipped = [], []
+    samples = _index_samples(tokens, cfg.data.index_workers, f"index {split}", nusc=nusc, maps=map_apis,
+                             cameras=cfg.data.cameras, det_grid=cfg.grid.det, seg_grid=grid, allow_missing=allow_missing)
+    for status, value, packed in samples:
+        if status == "bad":
             if not skip_bad:
-                raise
-            skipped.append(str(error))
+                samples.close()  # stops the workers
+                raise UserError(value)
+            skipped.append(value)
             continue
-        records.append(record)
-    if maps is not None:
-        jobs = [(r["location"], r["global_from_bev"].numpy()) for r in records]
-        for i, packed in enumerate(_rasterise_all(map_apis, jobs, grid, cfg.data.index_workers)):
-            maps[i] = packed
+        if maps is not None:
+            maps[len(records)] = packed
+        records.append(value)
     if maps is not None:
         maps.flush()
         del maps
@@ -243,18 +316,71 @@ def _write(cfg, split: str, skip_bad: bool, expected: str, tmp: Path, allow_miss
     return skipped, len(tokens)
 
 
+@contextlib.contextmanager
+def _locked(path: Path):
+    """Hold an exclusive lock on ``.<path.name>.lock`` beside ``path`` (no lock where the file system has none).
+
+    The file is removed before the lock is released: a waiting process then holds the lock of a
+    removed file and finds the index built; a newcomer may build beside it, which the index's
+    rename tolerates. So nothing is left in the cache but complete indices.
+    """
+    lock = path.with_name(f".{path.name}.lock")
+    handle = None
+    try:
+        import fcntl
+
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(lock, "a+")
+        fcntl.flock(handle, fcntl.LOCK_EX)
+    except (OSError, ImportError):  # read-only cache (the build then says so), no flock: build unlocked
+        if handle is not None:
+            handle.close()
+        handle = None
+    try:
+        yield
+    finally:
+        if handle is not None:
+            lock.unlink(missing_ok=True)
+            handle.close()  # releases the lock
+
+
+def index_path(cfg, split: str, allow_missing: bool = False) -> Path:
+    """The cache folder of (dataset, split, grid, cameras)."""
+    return cache_root(cfg) / f"{cfg.data.version}_{split}_{fingerprint(cfg, split, allow_missing)[:16]}"
+
+
+def find_index(cfg, split: str, allow_missing: bool = False) -> Index | None:
+    """The valid cached index, or None. With ``allow_missing``, an index built without it serves too
+    (every sample then had every camera)."""
+    if allow_missing:
+        strict = find_index(cfg, split)
+        if strict is not None:
+            return strict
+    return _load(index_path(cfg, split, allow_missing), fingerprint(cfg, split, allow_missing))
+
+
+def missing_index_error(cfg, split: str) -> UserError:
+    return UserError(f"data.index_required: no index of split '{split}' of {cfg.data.dataroot} ({cfg.data.version}) "
+                     f"in {cache_root(cfg)}; build it first: ego3rt index --data {cfg.data.dataroot} --split {split} "
+                     f"with this run's --config and --set options")
+
+
 def load_index(cfg, split: str, skip_bad: bool = False, rebuild: bool = False, allow_missing: bool = False) -> Index:
     """The cached index of (dataset, split, grid, cameras), built first when missing or stale.
 
     allow_missing: index samples that lack some of ``data.cameras`` with those slots missing
-    (evaluation and inference) instead of raising UserError (training).
+    (evaluation and inference) instead of raising UserError (training). Concurrent callers
+    build a missing index once (see the module docstring); ``data.index_required``: never here.
     """
     if not cfg.data.dataroot:
         raise UserError("data.dataroot: not set (expected the folder holding the nuScenes-format tables)")
-    expected = fingerprint(cfg, split, allow_missing)
-    path = cache_root(cfg) / f"{cfg.data.version}_{split}_{expected[:16]}"
-    index = None if rebuild else _load(path, expected)
+    index = None if rebuild else find_index(cfg, split, allow_missing)
     if index is None:
-        return build_index(cfg, split, skip_bad, replace=rebuild, allow_missing=allow_missing)
-    _report_skipped(index.skipped, len(index.records) + len(index.skipped), skip_bad, path)
+        if cfg.data.index_required and not rebuild:
+            raise missing_index_error(cfg, split)
+        with _locked(index_path(cfg, split, allow_missing)):
+            index = None if rebuild else find_index(cfg, split, allow_missing)  # another process built it meanwhile
+            if index is None:
+                return build_index(cfg, split, skip_bad, replace=rebuild, allow_missing=allow_missing)
+    _report_skipped(index.skipped, len(index.records) + len(index.skipped), skip_bad, index.path)
     return index

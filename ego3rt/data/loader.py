@@ -8,6 +8,8 @@ the worker that loads a sample. So 0, 1 or 2 workers, and a resumed run, see the
 
 from __future__ import annotations
 
+import itertools
+import os
 import random
 
 import numpy as np
@@ -61,10 +63,12 @@ class AugmentationSeeds(Sampler):
     """
 
     def __init__(self, sampler: Sampler, seed: int, rank: int = 0) -> None:
-        self.sampler, self.seed, self.rank, self.epoch = sampler, seed, rank, 0
+        self.sampler, self.seed, self.rank, self.epoch, self.start = sampler, seed, rank, 0, 0
 
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
+    def set_epoch(self, epoch: int, start: int = 0) -> None:
+        """Epoch ``epoch``; its next iteration begins at draw ``start`` (a resumed run: the draws it
+        trained on are skipped here, never loaded), later ones at 0."""
+        self.epoch, self.start = epoch, start
         if hasattr(self.sampler, "set_epoch"):
             self.sampler.set_epoch(epoch)
 
@@ -73,11 +77,24 @@ class AugmentationSeeds(Sampler):
 
     def __iter__(self):
         seeds = np.random.SeedSequence([self.seed, self.rank, self.epoch]).generate_state(len(self.sampler), np.uint64)
-        return ((index, int(seed)) for index, seed in zip(self.sampler, seeds))
+        start, self.start = self.start, 0
+        pairs = zip(self.sampler, seeds)  # the epoch's order and seeds, whatever the start
+        return ((index, int(seed)) for index, seed in itertools.islice(pairs, start, None))
+
+
+def default_workers() -> int:
+    """Loader workers per process when ``train.workers`` is -1: this process's share of the CPUs
+    (``sched_getaffinity`` over torchrun's LOCAL_WORLD_SIZE), less one for the main process, 1 to 8."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cpus = os.cpu_count() or 1
+    per_rank = cpus // max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    return max(1, min(8, per_rank - 1))
 
 
 def build_loader(cfg, split: str, train: bool, batch_size: int, workers: int = 0, distributed: bool = False,
-                 seed: int = 0, dataset: NuScenesDataset | None = None) -> DataLoader:
+                 seed: int = 0, dataset: NuScenesDataset | None = None, raw_images: bool = False) -> DataLoader:
     """DataLoader of :class:`~ego3rt.data.batch.Batch` for ``split``.
 
     Shuffled (and last partial batch dropped) when ``train``. Under an initialised
@@ -85,17 +102,22 @@ def build_loader(cfg, split: str, train: bool, batch_size: int, workers: int = 0
     splits the data over ranks; call ``loader.sampler.set_epoch(epoch)`` every epoch (a no-op
     helper ``set_epoch`` is not needed for the other samplers: check ``hasattr``). Training
     loaders shuffle with :class:`EpochShuffle` and draw every sample's augmentation seed in the
-    main process (:class:`AugmentationSeeds`, which also has ``set_epoch``); workers are seeded
+    main process (:class:`AugmentationSeeds`, whose ``set_epoch(epoch, start)`` also skips the
+    draws a resumed run already trained on, without loading them); workers are seeded
     from ``seed`` (and the rank). So a run is reproducible, whatever the number of workers, and
     a fresh loader set to epoch k gives what a persistent one gives in its k-th epoch. A
     UserError in a worker is raised in the main process as the same one line
-    (:mod:`ego3rt.data.worker_errors`).
+    (:mod:`ego3rt.data.worker_errors`). ``raw_images``: batches carry uint8 images that
+    ``batch.to(device)`` finishes on the device (:mod:`ego3rt.data.raw_images`; the training loop
+    and evaluation do), a quarter of the bytes through shared memory and the float work off the
+    workers. ``workers=-1``: :func:`default_workers`.
     """
     if batch_size <= 0:
         raise UserError(f"batch_size: expected a positive integer, got {batch_size}")
-    if workers < 0:
-        raise UserError(f"workers: expected 0 or more, got {workers}")
-    dataset = dataset or NuScenesDataset(cfg, split, train)
+    if workers < -1:
+        raise UserError(f"workers: expected 0 or more (-1: one per CPU of this process, at most 8), got {workers}")
+    workers = default_workers() if workers == -1 else workers
+    dataset = dataset or NuScenesDataset(cfg, split, train, raw_images=raw_images)
     ddp = dist.is_available() and dist.is_initialized()
     if distributed and not ddp:
         raise UserError("distributed: torch.distributed is not initialised (launch with torchrun)")

@@ -120,4 +120,8 @@ def open_map(dataroot: str | Path, location: str, log_token: str):
     # this instance (same shapely objects, built once), which makes indexing a real map much faster.
     nusc_map.extract_polygon = functools.lru_cache(maxsize=None)(nusc_map.extract_polygon)
     nusc_map.extract_line = functools.lru_cache(maxsize=None)(nusc_map.extract_line)
-    return nusc_map
+    # And intersect each patch only with the records near it (ego3rt.data.map_query: the same masks).
+    from ego3rt.classes import MAP_LAYERS
+    from ego3rt.data.map_query import spatially_indexed
+
+    return spatially_indexed(nusc_map, tuple(layer for layers in MAP_LAYERS.values() for layer in layers))

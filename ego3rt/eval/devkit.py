@@ -36,6 +36,14 @@ def open_nuscenes(dataroot: str | Path, version: str):
     return _open_cached(str(Path(dataroot).resolve()), version, stamp)
 
 
+def release() -> None:
+    """Let the kept database go (training: between evaluations no process holds it)."""
+    import gc
+
+    _open_cached.cache_clear()
+    gc.collect()
+
+
 @functools.lru_cache(maxsize=1)
 def _open_cached(dataroot: str, version: str, stamp: tuple[int, ...]):
     from ego3rt.data.tables import open_nuscenes as open_checked  # one-line errors naming the bad table

@@ -1,7 +1,9 @@
 """Evaluate a model on a split end to end: inference -> results.json -> DetectionEval + IoU -> metrics.json.
 
 Used by ``ego3rt eval``, ``ego3rt predict`` and the training loop (``evaluate_for_training`` has
-the signature of :attr:`ego3rt.train.parts.TrainParts.evaluate`).
+the signature of :attr:`ego3rt.train.parts.TrainParts.evaluate`). Under torchrun every rank infers
+its share of the split from the cached index; only rank 0 opens the devkit's database, to write
+the results and score them, and in training it lets it go afterwards (several GB on trainval).
 """
 
 from __future__ import annotations
@@ -31,19 +33,23 @@ def infer_split(
     loader: Any = None,
     meter: SegmentationMeter | None = None,
     progress: bool = False,
+    check_split: bool = True,
 ) -> ResultsWriter | None:
     """Run the model over ``split`` (sharded over the processes); rank 0 gets every prediction.
 
     Returns the writer on rank 0 (its ``results`` stay empty when the model has no detection
-    head), None on the other ranks.
+    head), None on the other ranks. ``check_split``: resolve the split with the devkit first (a
+    bad name fails before inference); training, whose split was checked at its start, skips it.
     """
-    split_sample_tokens(open_nuscenes(cfg.data.dataroot, cfg.data.version), split)  # a bad split fails before inference
+    if check_split:
+        split_sample_tokens(open_nuscenes(cfg.data.dataroot, cfg.data.version), split)
     if loader is None:
         from ego3rt.data import NuScenesDataset, build_loader
 
         distributed = info is not None and info.enabled
         # Samples lacking some trained cameras are scored with those slots masked (one warning names them).
-        dataset = NuScenesDataset(cfg, split, train=False, allow_missing_cameras=True)
+        dataset = NuScenesDataset(cfg, split, train=False, allow_missing_cameras=True,
+                                  raw_images=torch.device(device).type == "cuda")  # uint8 to a GPU, finished there
         loader = build_loader(cfg, split, train=False, batch_size=cfg.eval.batch_size, workers=cfg.train.workers,
                               distributed=distributed, dataset=dataset)
     from ego3rt.precision import autocast_dtype
@@ -73,6 +79,7 @@ def evaluate_model(
     loader: Any = None,
     progress: bool = False,
     extra: dict[str, Any] | None = None,
+    check_split: bool = True,
 ) -> dict[str, Any] | None:
     """Detection metrics (DetectionEval + overlap breakdown) and map IoU of ``model`` on ``split``.
 
@@ -82,7 +89,7 @@ def evaluate_model(
     """
     out_dir = Path(out_dir)
     meter = SegmentationMeter(threshold=cfg.eval.seg_threshold)
-    writer = infer_split(model, cfg, split, device, decode, info, loader, meter, progress)
+    writer = infer_split(model, cfg, split, device, decode, info, loader, meter, progress, check_split)
     if writer is None:
         return None
     metrics: dict[str, Any] = {"split": split, "version": cfg.data.version, **(extra or {})}
@@ -125,27 +132,34 @@ def score(metrics: dict[str, float]) -> float:
 def check_evaluation(cfg: Any, info: Any) -> None:
     """:attr:`ego3rt.train.parts.TrainParts.check_evaluation`: what the first evaluation in training needs.
 
-    The eval precision on this device, a validation split with samples, and its index (built
-    now, by rank 0 first, so bad validation data fails before the first training step).
+    The eval precision on this device and a validation split with samples: its index, built
+    before the run started (:func:`ego3rt.data.prepare.prepare_training_data`), read from the
+    cache without the devkit, so bad validation data fails before the first training step.
     """
     from ego3rt.data.index import load_index
+    from ego3rt.data.prepare import check_split
     from ego3rt.precision import autocast_dtype
 
     autocast_dtype(cfg.eval.precision, info.device, "eval.precision")
-    split_sample_tokens(open_nuscenes(cfg.data.dataroot, cfg.data.version), cfg.data.val_split, "data.val_split")
-    if info.is_main:
-        load_index(cfg, cfg.data.val_split, skip_bad=cfg.data.skip_bad, allow_missing=True)
+    check_split(cfg, cfg.data.val_split, "data.val_split")
+    load_index(cfg, cfg.data.val_split, skip_bad=cfg.data.skip_bad, allow_missing=True)
 
 
 def evaluate_for_training(model: nn.Module, cfg: Any, info: Any, run_dir: str | Path, step: int) -> dict[str, float] | None:
     """:attr:`ego3rt.train.parts.TrainParts.evaluate`: full evaluation on ``data.val_split``.
 
     Writes ``RUN/eval/step_<step>/{results,metrics}.json``; returns :func:`headline` scalars on
-    rank 0 (use :func:`score` to keep the best checkpoint), None elsewhere.
+    rank 0 (use :func:`score` to keep the best checkpoint), None elsewhere. The devkit's database,
+    opened on rank 0 only, is released before training goes on.
     """
+    from ego3rt.eval.devkit import release
     from ego3rt.eval.model_io import decoder_for
 
     out_dir = Path(run_dir) / "eval" / f"step_{step:08d}"
     decode = decoder_for(cfg) if cfg.model.det_head else None
-    metrics = evaluate_model(model, cfg, cfg.data.val_split, out_dir, info.device, decode, info, extra={"step": step})
+    try:
+        metrics = evaluate_model(model, cfg, cfg.data.val_split, out_dir, info.device, decode, info,
+                                 extra={"step": step}, check_split=False)
+    finally:
+        release()
     return headline(metrics) if metrics is not None else None

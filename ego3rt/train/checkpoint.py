@@ -50,7 +50,10 @@ WEIGHTS, STATE, CONFIG = "model.safetensors", "state.pt", "config.yaml"
 # Keys that may change between a run and its resumption without changing what is learned.
 RESUME_MAY_DIFFER = ("data.dataroot", "train.workers", "train.log_every", "train.progress", "train.device",
                      "train.checkpoint_every", "train.keep_checkpoints", "train.eval_every",
-                     "model.image_encoder.checkpoint", "model.decoder.checkpoint")  # recomputation, same maths
+                     "model.image_encoder.checkpoint", "model.decoder.checkpoint",  # recomputation, same maths
+                     "data.cache_dir", "data.index_workers", "data.index_required", "train.dist_timeout",
+                     # the weights come from the checkpoint on resume: the start file is not read again
+                     "model.backbone.pretrained", "model.backbone.prefix", "model.backbone.allow_partial")
 
 
 def _fsync_write(path: Path, data: bytes) -> None:

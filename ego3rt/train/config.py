@@ -34,7 +34,7 @@ class TrainConfig:
     max_steps: int = 0
     batch_size: int = 1  # per process, per micro-step
     accumulate: int = 1  # micro-steps per optimiser step
-    workers: int = 2
+    workers: int = -1  # loader processes per rank; -1: this rank's share of the CPUs less one, 1..8
     seed: int = 0
     # Optimiser and schedule.
     lr: float = 2.5e-4
@@ -51,6 +51,9 @@ class TrainConfig:
     precision: Literal["auto", "fp32", "bf16"] = "auto"
     channels_last: bool = True  # convolutions in NHWC memory layout (faster on CPU and on GPUs)
     sync_bn: bool = True  # SyncBatchNorm when more than one CUDA process
+    # Seconds a process waits in a collective for the others (torch.distributed's timeout, NCCL's
+    # default being 600): long enough for rank 0 to score a full validation set with the devkit.
+    dist_timeout: float = 1800.0
     # Bookkeeping.
     log_every: int = 10  # optimiser steps between log lines
     checkpoint_every: int = 0  # optimiser steps between checkpoints (0: at each epoch end only)
@@ -63,12 +66,13 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         at_least(1, batch_size=self.batch_size, accumulate=self.accumulate, keep_checkpoints=self.keep_checkpoints)
-        at_least(0, epochs=self.epochs, max_steps=self.max_steps, workers=self.workers, seed=self.seed,
+        at_least(-1, workers=self.workers)
+        at_least(0, epochs=self.epochs, max_steps=self.max_steps, seed=self.seed,
                  warmup_steps=self.warmup_steps, log_every=self.log_every, checkpoint_every=self.checkpoint_every,
                  eval_every=self.eval_every)
         if self.epochs == 0 and self.max_steps == 0:
             raise ValueError("epochs: expected epochs or max_steps > 0, got both 0")
-        positive(lr=self.lr)
+        positive(lr=self.lr, dist_timeout=self.dist_timeout)
         non_negative(weight_decay=self.weight_decay, backbone_lr_mult=self.backbone_lr_mult, grad_clip=self.grad_clip)
         in_range(0.0, self.lr, min_lr=self.min_lr)
         in_range(0.0, 1.0, low_open=True, warmup_ratio=self.warmup_ratio)

@@ -6,6 +6,7 @@ and none of these helpers touches torch.distributed. Backend: NCCL on CUDA, gloo
 
 from __future__ import annotations
 
+import datetime
 import os
 from dataclasses import dataclass
 from typing import Any
@@ -42,8 +43,12 @@ def pick_device(requested: str, local_rank: int = 0) -> torch.device:
     return torch.device("cpu")
 
 
-def init_distributed(requested_device: str = "auto") -> DistInfo:
-    """Join the process group torchrun prepared (if any) and pick this process's device."""
+def init_distributed(requested_device: str = "auto", timeout_s: float = 1800.0) -> DistInfo:
+    """Join the process group torchrun prepared (if any) and pick this process's device.
+
+    ``timeout_s``: how long a collective (a barrier, a gather) waits for the slowest rank before
+    failing (``train.dist_timeout``; torch's default for NCCL is 600 s).
+    """
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
@@ -51,7 +56,8 @@ def init_distributed(requested_device: str = "auto") -> DistInfo:
     if world_size > 1 and not dist.is_initialized():
         if device.type == "cuda":
             torch.cuda.set_device(device)
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo", rank=rank, world_size=world_size)
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo", rank=rank, world_size=world_size,
+                                timeout=datetime.timedelta(seconds=timeout_s))
     return DistInfo(rank, world_size, local_rank, device)
 
 

@@ -16,11 +16,20 @@ rank's RNG state come back, and the random state is reseeded at each epoch start
 "2k steps" and "k steps, crash, resume, k steps" give identical weights, with any number of
 loader workers: the data side draws its randomness from the seeds the training loader's
 sampler hands out (:class:`ego3rt.data.loader.AugmentationSeeds`), never from a worker's RNG.
+A mid-epoch resume skips the draws already trained on at the sampler (nothing is loaded for
+them), so it takes as long at the end of an epoch as at its start.
+
+Under torchrun, the data is prepared before any process group or CUDA work
+(:attr:`TrainParts.prepare_data`: the training and validation indices built once, the ranks
+taking turns on a lock, or required to exist with ``data.index_required``), so no rank waits in a
+collective while another builds; the process group then waits ``train.dist_timeout`` seconds for
+a slow rank (rank 0 scoring an evaluation with the devkit, the others at a barrier).
 """
 
 from __future__ import annotations
 
 import contextlib
+import inspect
 import math
 import random
 import sys
@@ -33,6 +42,7 @@ import torch
 from tqdm import tqdm
 
 from ego3rt.errors import UserError
+from ego3rt.model.backbone import weights_from_checkpoint
 from ego3rt.precision import autocast, autocast_dtype
 from ego3rt.train import checkpoint as ckpt
 from ego3rt.train.distributed import DistInfo, barrier, cleanup, gather_to_main, init_distributed, mean_over_ranks, unwrap, wrap_model
@@ -60,11 +70,37 @@ def train(cfg: Any, out_dir: Path, resume: bool = False, parts: TrainParts | Non
     ``resume``: continue exactly from ``out_dir/last``, else the newest checkpoint that loads (its
     config must match ``cfg``). Without it, ``out_dir`` must not hold a run already.
     """
-    info = init_distributed(cfg.train.device)
+    from ego3rt.pretrained import resolve_normalization
+
+    run_dir = Path(out_dir)
+    parts = parts or ego3rt_parts()
+    cfg, saved = _saved_state(resolve_normalization(cfg), run_dir, resume)
+    if parts.prepare_data is not None:  # before any process group and CUDA work (see the module docstring)
+        parts.prepare_data(cfg, parts.evaluate is not None and cfg.train.eval_every > 0)
+    info = init_distributed(cfg.train.device, cfg.train.dist_timeout)
     try:
-        return _Trainer(cfg, Path(out_dir), parts or ego3rt_parts(), info).run(resume)
+        return _Trainer(cfg, run_dir, parts, info).run(saved)
     finally:
         cleanup()
+
+
+def _saved_state(cfg: Any, run_dir: Path, resume: bool) -> tuple[Any, dict | None]:
+    """(cfg, the checkpoint to resume or None): file checks only, before any data or process group work."""
+    from dataclasses import replace
+
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UserError(f"--out {run_dir}: exists and is not a directory")
+    if not resume:
+        held = holds_a_run(run_dir) if run_dir.is_dir() else []
+        if held:
+            raise UserError(f"{run_dir}: already holds a run ({', '.join(held)}); "
+                            f"pass --resume to continue it or choose another output directory")
+        return cfg, None
+    stored_cfg, saved = ckpt.load_for_resume(run_dir)
+    if cfg.data.normalization == "auto":  # the weights file is gone: the run's own record
+        cfg = replace(cfg, data=replace(cfg.data, normalization=stored_cfg.data.normalization))
+    ckpt.check_config_matches(cfg, stored_cfg, saved["path"])
+    return cfg, saved
 
 
 class _Trainer:
@@ -76,7 +112,9 @@ class _Trainer:
     def _build(self, saved: dict | None) -> None:
         tc, info = self.tc, self.info
         seed_everything(tc.seed)  # identical initial weights on every rank
-        model = self.parts.build_model(self.cfg)
+        with weights_from_checkpoint() if saved is not None else contextlib.nullcontext():  # resumed: no weights file
+            model = self.parts.build_model(self.cfg)
+        self.pretrained = _pretrained_report(model) if saved is None else saved["train"].get("pretrained")
         if tc.init_from and saved is None:
             _load_init(model, tc.init_from)
         self.parts.freeze(model, tc.mode)
@@ -87,13 +125,9 @@ class _Trainer:
         if tc.channels_last:
             model = model.to(memory_format=torch.channels_last)
         self.model = wrap_model(model, info, tc.sync_bn)
-        if not info.is_main:  # rank 0 first: it may build caches (the data index) the others then read
-            barrier(info)
         self.loader = self.parts.build_loader(self.cfg, self.cfg.data.train_split, True, tc.batch_size, tc.workers, info.enabled)
         if self._evaluates() and self.parts.check_evaluation is not None:  # a bad eval setting fails before step 1
             self.parts.check_evaluation(self.cfg, info)
-        if info.is_main:
-            barrier(info)
         self.micro_per_epoch = len(self.loader)
         if self.micro_per_epoch == 0:
             raise UserError(f"data: split '{self.cfg.data.train_split}' gives no training batches of {tc.batch_size}")
@@ -119,22 +153,8 @@ class _Trainer:
     def _evaluates(self) -> bool:
         return self.parts.evaluate is not None and self.tc.eval_every > 0
 
-    def _saved_state(self, resume: bool) -> dict | None:
-        if self.run_dir.exists() and not self.run_dir.is_dir():
-            raise UserError(f"--out {self.run_dir}: exists and is not a directory")
-        if not resume:
-            held = holds_a_run(self.run_dir) if self.run_dir.is_dir() else []
-            if held:
-                raise UserError(f"{self.run_dir}: already holds a run ({', '.join(held)}); "
-                                f"pass --resume to continue it or choose another output directory")
-            return None
-        stored_cfg, saved = ckpt.load_for_resume(self.run_dir)
-        ckpt.check_config_matches(self.cfg, stored_cfg, saved["path"])
-        return saved
-
     # ----------------------------------------------------------------------------- loop
-    def run(self, resume: bool) -> Path:
-        saved = self._saved_state(resume)
+    def run(self, saved: dict | None) -> Path:
         self._build(saved)
         info = self.info
         self.logger = RunLogger(self.run_dir, info.is_main, resume_step=self.step if saved else None)
@@ -166,9 +186,13 @@ class _Trainer:
         generator = getattr(self.loader, "generator", None)  # worker seeds, when the loader has a generator
         if generator is not None:
             generator.manual_seed(seed)
-        batches = iter(self.loader)
         done = self.step - self.epoch * self.steps_per_epoch
-        for _ in range(done * self.tc.accumulate):  # replays the data side exactly, without training
+        skip = done * self.tc.accumulate  # micro-batches of this epoch already trained on
+        if skip and hasattr(sampler, "set_epoch") and "start" in inspect.signature(sampler.set_epoch).parameters:
+            sampler.set_epoch(self.epoch, start=skip * self.tc.batch_size)  # skipped at the sampler, never loaded
+            skip = 0
+        batches = iter(self.loader)
+        for _ in range(skip):  # a loader without a skipping sampler: replay the data side, without training
             next(batches)
         if self.resume_rng is not None:
             if done > 0:
@@ -263,11 +287,21 @@ class _Trainer:
             state = {"step": self.step, "epoch": epoch, "best_score": self.best_score, "rng": rngs,
                      "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
                      "steps_per_epoch": self.steps_per_epoch, "world_size": self.info.world_size,
+                     "pretrained": self.pretrained,
                      "sampler": {"epoch": epoch, "micro_batches_done": (self.step - epoch * self.steps_per_epoch) * self.tc.accumulate}}
             self.last_path = ckpt.save_checkpoint(self.run_dir, unwrap(self.model).state_dict(), state, self.cfg,
                                                   step=self.step, epoch=epoch, keep=self.tc.keep_checkpoints,
                                                   evaluation=evaluation)
         barrier(self.info)
+
+
+def _pretrained_report(model: torch.nn.Module) -> dict | None:
+    """What the backbone's weights file gave (:class:`ego3rt.pretrained.LoadReport`), recorded in every checkpoint."""
+    for module in model.modules():
+        report = getattr(module, "pretrained", None)
+        if hasattr(report, "as_dict"):
+            return report.as_dict()
+    return None
 
 
 def _load_init(model: torch.nn.Module, source: str) -> None:

@@ -50,6 +50,10 @@ class TrainParts:
     # (cfg, info) -> None, before the first step when evaluations will run: UserError for an
     # evaluation setting or validation split that would make the first evaluation fail
     check_evaluation: Callable[[Any, DistInfo], None] | None = None
+    # (cfg, evaluates) -> None, in every process before the process group and any CUDA work:
+    # build (or require) the caches the loaders read, e.g. the data index; must be safe to run
+    # in all ranks at once
+    prepare_data: Callable[[Any, bool], None] | None = None
 
 
 def _frozen_modules(model: nn.Module, mode: str) -> list[nn.Module]:
@@ -114,13 +118,19 @@ class Ego3rtLosses:
 def ego3rt_parts() -> TrainParts:
     """The real model, data, losses and evaluation of ego3rt."""
     from ego3rt.data import build_loader
+    from ego3rt.data.prepare import prepare_training_data
     from ego3rt.eval.pipeline import check_evaluation, evaluate_for_training, score
     from ego3rt.model import build_model
 
     def loader(cfg: Any, split: str, train: bool, batch_size: int, workers: int, distributed: bool) -> Any:
-        return build_loader(cfg, split, train, batch_size, workers, distributed, seed=cfg.train.seed)
+        from ego3rt.train.distributed import pick_device
+
+        # On a GPU the workers send uint8 images and the device finishes them (ego3rt.data.raw_images);
+        # on the CPU the workers finish them, in parallel with the training step.
+        raw = pick_device(cfg.train.device).type == "cuda"
+        return build_loader(cfg, split, train, batch_size, workers, distributed, seed=cfg.train.seed, raw_images=raw)
 
     return TrainParts(build_model=build_model, build_loader=loader, losses=Ego3rtLosses(),
                       backbone_parameters=lambda model: model.backbone_parameters(), freeze=freeze,
                       evaluate=evaluate_for_training, score=score, train_mode=train_mode,
-                      check_evaluation=check_evaluation)
+                      check_evaluation=check_evaluation, prepare_data=prepare_training_data)
