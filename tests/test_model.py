@@ -200,3 +200,14 @@ def test_segmentation_only_model() -> None:
     with torch.no_grad():
         out = model(images, cameras)
     assert out.det == [] and out.seg.shape[:2] == (2, len(MAP_CLASSES))
+
+
+def test_geometric_eye_positions_share_one_map_over_all_eyes():
+    """position learned+sine: the position embedding gets a linear map of a sine encoding of (x, y);
+    its gradient collects every eye's, and the model trains every parameter."""
+    images, cameras = two_samples()
+    model = tiny("model.eyes.position=learned+sine")
+    content, pos = model.eyes.content_and_position()
+    torch.testing.assert_close(pos, model.eyes.embedding[:, 64:] + model.eyes.geometry(model.eyes.sine))
+    assert model.eyes.sine.shape == (20 * 64, 32) and model.eyes.sine.abs().max() <= 1
+    assert_every_parameter_learns(model, images, cameras)

@@ -68,6 +68,10 @@ class EyesConfig:
     rings: int = 80
     rays: int = 256
     height: float = 0.8  # metres above the ground (the authors' z = -1.0 m in the lidar frame)
+    # "learned": the position embedding is one learned vector per eye (the authors'); "learned+sine"
+    # (ours) adds a learned linear map of a sine encoding of each eye's (x, y): every eye's gradient
+    # then also trains what all eyes share, so geometry is learned in far fewer steps.
+    position: Literal["learned", "learned+sine"] = "learned"
 
     def __post_init__(self) -> None:
         if self.rings < 2 or self.rays < 2:

@@ -7,12 +7,21 @@ cell centres of the BEV range, tensors [..., iy, ix] like every BEV tensor.
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ego3rt.geometry.grid import BevGrid, PolarGrid, polar_to_bev
 from ego3rt.model.config import EyesConfig
+
+
+def sine_encoding(xy: Tensor, frequencies: int) -> Tensor:
+    """(Q, 2) coordinates in about [-1, 1] -> (Q, 4 * frequencies): sin and cos of pi 2^k x and y, k < frequencies."""
+    scales = math.pi * 2.0 ** torch.arange(frequencies, dtype=torch.float32)  # f
+    angles = xy[:, :, None] * scales  # q 2 f
+    return torch.cat([angles.sin(), angles.cos()], -1).flatten(1)
 
 
 class ImaginaryEyes(nn.Module):
@@ -34,6 +43,10 @@ class ImaginaryEyes(nn.Module):
         self.register_buffer("positions", positions.reshape(-1, 3), persistent=False)
         self.embedding = nn.Parameter(torch.empty(cfg.rings * cfg.rays, 2 * dim).normal_())
         self.dim = dim
+        self.geometry = None
+        if cfg.position == "learned+sine":
+            self.register_buffer("sine", sine_encoding(self.positions[:, :2] / rho_max, 8), persistent=False)  # q 32
+            self.geometry = nn.Linear(self.sine.shape[1], dim)
 
     @property
     def wraps(self) -> bool:
@@ -41,8 +54,12 @@ class ImaginaryEyes(nn.Module):
         return self.layout == "polar"
 
     def content_and_position(self) -> tuple[Tensor, Tensor]:
-        """(Q, C) initial eye features and (Q, C) position embedding."""
-        return self.embedding[:, : self.dim], self.embedding[:, self.dim:]
+        """(Q, C) initial eye features and (Q, C) position embedding (learned, plus the geometric
+        term for ``position: learned+sine``)."""
+        content, position = self.embedding[:, : self.dim], self.embedding[:, self.dim:]
+        if self.geometry is not None:
+            position = position + self.geometry(self.sine)
+        return content, position
 
     def to_bev(self, features: Tensor) -> Tensor:
         """(B, C, R, S) eye features -> (B, C, H, W) on the BEV grid, bilinear at exact cell centres."""
