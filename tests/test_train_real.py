@@ -85,14 +85,21 @@ OVERFIT_STEPS = 150
 
 
 @pytest.mark.slow
-def test_overfits_one_batch_to_devkit_map_near_one(one_sample_world, tmp_path: Path) -> None:
-    """One sample, every step; then the devkit scores the model on that same sample."""
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_overfits_one_batch_to_devkit_map_near_one(one_sample_world, tmp_path: Path, precision: str) -> None:
+    """One sample, every step; then the devkit scores the model on that same sample. bf16 autocast
+    memorises it as fp32 does."""
+    from ego3rt.precision import cpu_bf16_features
+
+    if precision == "bf16" and not cpu_bf16_features():
+        pytest.skip("this CPU has no bf16 units (train.precision=bf16 is refused there)")
     world, synth = one_sample_world
     cfg = load_run_config("tiny", [f"data.dataroot={world.dataroot}", f"data.version={world.version}",
                                    f"data.train_split={synth.train_split}", f"data.val_split={synth.train_split}",
                                    "data.resize_hw=[112, 200]", "data.photometric=false", "train.augment.enabled=false",
                                    "model.seg_head=false", "train.mode=det", "train.batch_size=1",
                                    "train.workers=0", "train.progress=false", "train.log_every=10", "train.warmup_steps=5",
+                                   f"train.precision={precision}", f"eval.precision={precision}",
                                    "train.lr=2e-3", "train.min_lr=2e-4", f"train.max_steps={OVERFIT_STEPS}",
                                    f"train.eval_every={OVERFIT_STEPS}"])
     best = train(cfg, tmp_path)
