@@ -14,8 +14,8 @@ from tests.test_model import assert_every_parameter_learns, tiny, two_samples
 @pytest.fixture
 def cpu_without_bf16(monkeypatch: pytest.MonkeyPatch):
     precision.cpu_bf16_features.cache_clear()
-    monkeypatch.setattr(precision.torch.cpu, "_is_amx_tile_supported", lambda: False)
-    monkeypatch.setattr(precision.torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+    monkeypatch.setattr(precision.torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)  # absent from older torch (2.4)
+    monkeypatch.setattr(precision.torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
     yield
     precision.cpu_bf16_features.cache_clear()
 
@@ -32,7 +32,7 @@ def test_settings_resolve(cpu_without_bf16) -> None:
 
 def test_auto_is_bf16_where_the_cpu_has_the_units(monkeypatch: pytest.MonkeyPatch) -> None:
     precision.cpu_bf16_features.cache_clear()
-    monkeypatch.setattr(precision.torch.cpu, "_is_amx_tile_supported", lambda: True)
+    monkeypatch.setattr(precision.torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)  # absent from older torch (2.4)
     try:
         assert precision.cpu_bf16_features()[0] == "amx_bf16"
         assert precision.autocast_dtype("auto", "cpu") is torch.bfloat16

@@ -95,8 +95,8 @@ def test_refusals(tmp_path: Path) -> None:
 
     ego3rt.precision.cpu_bf16_features.cache_clear()
     with pytest.MonkeyPatch.context() as patch:  # a CPU without bf16 units
-        patch.setattr(ego3rt.precision.torch.cpu, "_is_amx_tile_supported", lambda: False)
-        patch.setattr(ego3rt.precision.torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+        patch.setattr(ego3rt.precision.torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)  # absent from torch 2.4
+        patch.setattr(ego3rt.precision.torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
         with pytest.raises(UserError, match="train.precision: bf16 needs a CPU with AMX-BF16 or AVX512-BF16"):
             train(standin_config(epochs=1, precision="bf16", device="cpu"), tmp_path / "b", parts=standin_parts())
     ego3rt.precision.cpu_bf16_features.cache_clear()

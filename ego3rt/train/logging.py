@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -50,8 +51,12 @@ class RunLogger:
         elif self.path.exists():
             self._truncate_after(resume_step)
         if tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
-
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:  # an optional extra: pip install 'ego3rt[tensorboard]'
+                warnings.warn("tensorboard is not installed (pip install 'ego3rt[tensorboard]'): "
+                              f"the run logs to {self.path} only", stacklevel=2)
+                return
             self._writer = SummaryWriter(str(Path(run_dir) / "tensorboard"), purge_step=None if resume_step is None else resume_step + 1)
 
     def _truncate_after(self, step: int) -> None:
