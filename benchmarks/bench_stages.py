@@ -115,8 +115,9 @@ def stage_of_module(name: str) -> str | None:
     return {"decoder": "decoder", "eyes": "polar->BEV", "bev_encoder": "BEV encoder", "det_head": "heads", "seg_head": "heads"}.get(parts[1])
 
 
-def count_flops(model, images, cameras, dtype) -> tuple[dict[str, float], dict[str, dict[str, float]]]:
-    """(FLOPs per stage, per stage {op: self CPU seconds}) from one forward under the flop counter and the profiler."""
+def count_flops(model, images, cameras, dtype, timed: bool = False):
+    """(FLOPs per stage, per stage {op: self CPU seconds}, stage times when ``timed`` else None) from one forward
+    under the flop counter and the profiler."""
     from torch.utils.flop_counter import FlopCounterMode
 
     from ego3rt.model.dcn import ModulatedDeformConv2d
@@ -132,22 +133,20 @@ def count_flops(model, images, cameras, dtype) -> tuple[dict[str, float], dict[s
     counter = FlopCounterMode(display=False)
     with torch.no_grad(), torch.autocast("cpu", dtype=dtype or torch.float32, enabled=dtype is not None):
         with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof, counter:
+            start = time.perf_counter()
             model(images, cameras, check=False)
+            end = time.perf_counter()
+    stage_times = clock.stages(start, end) if timed else None
     clock.remove()
     for h in handles:
         h.remove()
     flops = defaultdict(float, dcn)
-    seen = set()
     for name, ops in counter.get_flop_counts().items():
         stage = stage_of_module(name)
-        if stage is None:
-            continue
-        # count each module's flops once: only at the first level inside its stage
-        top = ".".join(name.split(".")[:3 if name.split(".")[1] == "image_features" else 2])
-        if name != top and top in seen:
-            continue
-        seen.add(name)
-        flops[stage] += sum(ops.values())
+        # count each op once: at the stage's top-level modules only (the counter credits every parent too)
+        top = ".".join(name.split(".")[:3 if name.split(".")[1:2] == ["image_features"] else 2])
+        if stage is not None and name == top:
+            flops[stage] += sum(ops.values())
     ops_by_stage: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     for event in prof.events():
         if event.name.startswith("stage:") or "PythonDispatchMode" in event.name:  # the flop counter's own overhead
@@ -163,7 +162,7 @@ def count_flops(model, images, cameras, dtype) -> tuple[dict[str, float], dict[s
         if stage == "image encoder" and _under(event, "stage:backbone"):
             stage = "backbone"
         ops_by_stage[stage][event.name] += event.self_cpu_time_total / 1e6
-    return dict(flops), {k: dict(v) for k, v in ops_by_stage.items()}
+    return dict(flops), {k: dict(v) for k, v in ops_by_stage.items()}, stage_times
 
 
 def _under(event, name: str) -> bool:
@@ -196,6 +195,7 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=1, help="timed forwards per precision (the best is kept)")
     parser.add_argument("--warmup", type=int, default=1, help="untimed forwards first (0 is fine for the main preset)")
     parser.add_argument("--peak-size", type=int, default=2048)
+    parser.add_argument("--one-pass", action="store_true", help="time the counting forward itself (half the time for large presets)")
     parser.add_argument("--out", default="runs/bench/bench_stages.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -209,9 +209,15 @@ def main() -> int:
         print(f"[{precision}] matmul peak {peak:.0f} GFLOP/s ({args.peak_size}^3)", flush=True)
         for _ in range(args.warmup):  # first calls create the oneDNN primitives of every shape
             measure(model, images, cameras, dtype)
-        times = [measure(model, images, cameras, dtype) for _ in range(args.repeats)]
-        best = {k: min(t[k] for t in times) for k in times[0]}
-        flops, ops = count_flops(model, images, cameras, dtype)
+        if args.one_pass:  # the counting forward is the timed one (its overhead is small next to large kernels)
+            flops, ops, best = count_flops(model, images, cameras, dtype, timed=True)
+        else:
+            times = [measure(model, images, cameras, dtype) for _ in range(args.repeats)]
+            best = {k: min(t[k] for t in times) for k in times[0]}
+            flops, ops, _ = count_flops(model, images, cameras, dtype)
+        after = matmul_peak(dtype or torch.float32, args.peak_size)  # the machine's load may drift: measure again
+        print(f"[{precision}] matmul peak after the forward {after:.0f} GFLOP/s; using the larger", flush=True)
+        peak = max(peak, after)
         rows = []
         for stage in (*STAGES, "total"):
             seconds = best[stage]

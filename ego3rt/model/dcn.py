@@ -6,6 +6,8 @@ import torch
 from torch import Tensor, nn
 from torchvision.ops import deform_conv2d
 
+from ego3rt.precision import full_precision
+
 
 class ModulatedDeformConv2d(nn.Module):
     """A drop-in for a 3x3 ``nn.Conv2d`` (keeps its ``weight`` name, so checkpoints load).
@@ -27,8 +29,12 @@ class ModulatedDeformConv2d(nn.Module):
         nn.init.zeros_(self.conv_offset.bias)
 
     def forward(self, x: Tensor) -> Tensor:
-        """x (B, C_in, H, W) -> (B, C_out, H', W')"""
+        """x (B, C_in, H, W) -> (B, C_out, H', W'); the deformable convolution itself in fp32, also under autocast
+        (torchvision's CPU kernel has no bf16; sampling locations want fp32 anyway)."""
         out = self.conv_offset(x)
         taps = out.shape[1] // 3
         offset, mask = out[:, : 2 * taps], torch.sigmoid(out[:, 2 * taps:])
-        return deform_conv2d(x, offset, self.weight, self.bias, self.stride, self.padding, self.dilation, mask)
+        with full_precision(x.device):
+            bias = None if self.bias is None else self.bias.float()
+            return deform_conv2d(x.float(), offset.float(), self.weight.float(), bias, self.stride, self.padding,
+                                 self.dilation, mask.float())
