@@ -51,6 +51,7 @@ def build(checkpoint: str | None):
 
 
 def timed(fn, warmup: int, repeats: int) -> tuple[float, object]:
+    """(median seconds of ``repeats`` calls after ``warmup`` untimed ones, the last output)."""
     out = None
     for _ in range(warmup):
         out = fn()
@@ -88,13 +89,10 @@ def main() -> int:
     wrapper = ExportableEgo3RT(model, (size[1], size[0])).eval()
     inputs = example_inputs(len(cfg.data.cameras), size)
     bf16 = bool(cpu_bf16_features())
-    rows = []
+    routes: dict[str, tuple] = {}  # name -> (fn, compile or export seconds)
 
     def add(route: str, fn, compile_s: float | None = None) -> None:
-        with torch.no_grad():
-            seconds, out = timed(fn, args.warmup, args.repeats)
-        rows.append({"route": route, "seconds": seconds, "compile_s": compile_s, "outputs": out})
-        print(f"  {route}: {seconds * 1000:.1f} ms", flush=True)
+        routes[route] = (fn, compile_s)
 
     print(f"tiny-preset forward, 1 x {inputs[0].shape[1]} cameras at {size[0]}x{size[1]}, {args.threads} threads", flush=True)
     add("eager fp32", lambda: wrapper(*inputs))
@@ -110,7 +108,6 @@ def main() -> int:
                 return wrapper(*inputs)
         add("eager bf16", eager_bf16)
     for dtype in (None, torch.bfloat16) if bf16 else (None,):
-
         torch._dynamo.reset()
         compiled = torch.compile(wrapper, fullgraph=True)
 
@@ -121,7 +118,9 @@ def main() -> int:
         start = time.perf_counter()
         with torch.no_grad():
             run()
-        add(f"compiled {'bf16' if dtype else 'fp32'}", run, time.perf_counter() - start)
+        label = f"compiled {'bf16' if dtype else 'fp32'}"
+        add(label, run, time.perf_counter() - start)
+        print(f"  {label}: compiled in {routes[label][1]:.0f} s", flush=True)
     if not args.no_onnx:
         try:
             import onnxruntime
@@ -138,6 +137,21 @@ def main() -> int:
             session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
             feeds = {name: x.numpy() for name, x in zip(INPUT_NAMES, inputs)}
             add("onnxruntime fp32", lambda: session.run(None, feeds), time.perf_counter() - start)
+    # Timed in interleaved rounds (each route once per round), so that a shared machine's load drifts
+    # over all routes alike; the median over rounds is kept.
+    times: dict[str, list[float]] = {name: [] for name in routes}
+    outputs = {}
+    with torch.no_grad():
+        for name, (fn, _) in routes.items():
+            for _ in range(args.warmup):
+                outputs[name] = fn()
+        for _ in range(args.repeats):
+            for name, (fn, _) in routes.items():
+                start = time.perf_counter()
+                outputs[name] = fn()
+                times[name].append(time.perf_counter() - start)
+    rows = [{"route": name, "seconds": statistics.median(times[name]), "compile_s": routes[name][1], "outputs": outputs[name]}
+            for name in routes]
     reference = rows[0]
     print(f"\n{'route':<20} {'ms':>8} {'speed-up':>9} {'max |diff|':>11} {'export/compile s':>17}")
     for r in rows:
@@ -169,8 +183,13 @@ def train_step(wrapper, inputs, args) -> list[dict]:
     start = time.perf_counter()
     step(compiled)
     compile_s = time.perf_counter() - start
-    rows = [{"route": "train step eager fp32", "seconds": timed(lambda: step(wrapper), 1, args.repeats)[0], "compile_s": None},
-            {"route": "train step compiled fp32", "seconds": timed(lambda: step(compiled), 1, args.repeats)[0], "compile_s": compile_s}]
+    step(wrapper)
+    eager, fast = [], []
+    for _ in range(args.repeats):  # interleaved, as the inference routes
+        eager.append(timed(lambda: step(wrapper), 0, 1)[0])
+        fast.append(timed(lambda: step(compiled), 0, 1)[0])
+    rows = [{"route": "train step eager fp32", "seconds": statistics.median(eager), "compile_s": None},
+            {"route": "train step compiled fp32", "seconds": statistics.median(fast), "compile_s": compile_s}]
     for r in rows:
         r["speedup"] = rows[0]["seconds"] / r["seconds"]
         print(f"{r['route']:<26} {r['seconds'] * 1000:8.1f} ms {r['speedup']:6.2f}x")
