@@ -287,6 +287,17 @@ CASES = [
          "--score-threshold: expected a score in [0, 1]"),
     Case("visualize-sample", ("visualize", "--checkpoint", "{c}", "--data", "{w}", "--out", "{d}/p", "--sample", "nope"),
          "--sample nope: not a sample of split synth_val"),
+    # export
+    Case("export-cameras", ("export", "--checkpoint", "{c}", "--format", "onnx", "--out", "{d}/m.onnx", "--cameras", "0"),
+         "argument --cameras: expected a positive integer, got 0", fast=True),
+    Case("export-image-size", ("export", "--checkpoint", "{c}", "--format", "onnx", "--out", "{d}/m.onnx",
+                               "--image-size", "100", "33"), "--image-size 100 33: expected W and H that are positive multiples of 32"),
+    Case("export-out-under-file", ("export", "--checkpoint", "{c}", "--format", "torch-export", "--out", "{d}/file/m.pt2"),
+         "is a file, not a folder", a_file),
+    Case("export-not-a-checkpoint", ("export", "--checkpoint", "{d}/mine", "--format", "onnx", "--out", "{d}/m.onnx"),
+         "not an ego3rt checkpoint", user_folder),
+    Case("export-format", ("export", "--checkpoint", "{c}", "--format", "tflite", "--out", "{d}/m.tflite"),
+         "argument --format"),
     # demo
     Case("demo-out-file", ("demo", "--out", "{d}/file"), "--out {d}/file: exists and is not a folder", a_file, fast=True),
     Case("demo-config", ("demo", "--out", "{d}/demo", "--set", "train.lr=-1"), "config key 'train.lr'"),

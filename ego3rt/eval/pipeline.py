@@ -41,7 +41,7 @@ def infer_split(
     head), None on the other ranks. ``check_split``: resolve the split with the devkit first (a
     bad name fails before inference); training, whose split was checked at its start, skips it.
     """
-    if check_split:
+    if check_split and (info is None or info.is_main):  # the other ranks: the cached index checks it (no database)
         split_sample_tokens(open_nuscenes(cfg.data.dataroot, cfg.data.version), split)
     if loader is None:
         from ego3rt.data import NuScenesDataset, build_loader
