@@ -31,17 +31,17 @@ data:
   val_split: synth_val
 
 # From scratch on the CPU: a short warm-up, a higher lr, and the backbone at the full lr
-# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). About 13 minutes on 2 cores.
+# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). About 15 minutes on 2 cores in bf16 (AMX).
 train:
   mode: joint
-  epochs: 10
+  epochs: 22
   batch_size: 2
   workers: 1
   lr: 1.0e-3
   min_lr: 1.0e-4
   backbone_lr_mult: 1.0
   warmup_steps: 40
-  eval_every: 5
+  eval_every: 11
   log_every: 5
 
 # 1.5 m cells: objects in neighbouring cells would suppress each other's peaks under the 3x3 local maximum.
