@@ -106,3 +106,25 @@ def test_headings_are_not_symmetric_under_a_half_turn(tiny_world):
     for name, (along, against) in counts.items():
         assert along >= 2, (name, counts)
         assert along >= 2 * against, (name, counts)
+
+
+def test_cars_come_in_the_colours_of_a_fleet():
+    """Cars are told by their shape, not by a class colour: over a world light (white, silver) and
+    dark (black) cars are both common, and there are blue and red ones; every other class keeps its colour."""
+    from ego3rt.synth.agents import BASE_COLOUR
+
+    world = SynthWorld(load_synth_config("tiny", ["seed=5"]))
+    cars, others = [], []
+    for scene in range(world.cfg.scenes):
+        agents = world.scene(scene).agents
+        for name, colour in zip(agents.class_names(), agents.colour):
+            if name == "car":
+                cars.append(colour)
+            else:
+                others.append(np.linalg.norm(colour - np.array(BASE_COLOUR[name])) < 0.5)
+    cars = np.array(cars)
+    luminance = cars @ np.array([0.2126, 0.7152, 0.0722])
+    assert len(cars) >= 30
+    assert (luminance > 0.5).mean() >= 0.2 and (luminance < 0.12).mean() >= 0.08, np.sort(luminance)
+    assert (cars[:, 2] > cars[:, 0] + 0.15).any() and (cars[:, 0] > cars[:, 1] + 0.3).any()  # blue and red ones
+    assert all(others)

@@ -31,6 +31,21 @@ BASE_COLOUR = {
     "construction_vehicle": (0.95, 0.55, 0.05), "pedestrian": (0.20, 0.30, 0.65), "motorcycle": (0.08, 0.08, 0.10),
     "bicycle": (0.10, 0.60, 0.30), "traffic_cone": (1.00, 0.40, 0.00), "barrier": (0.95, 0.95, 0.95),
 }
+# Cars come in the colours of a real fleet (shares roughly those of new cars sold in Europe and the US),
+# not one class colour: on real data a car is told by its shape, and a dark red car on dark asphalt
+# was nearly invisible at the demo's 352x198 (car AP stayed under 0.05 while every brightly coloured
+# class learned). Other classes keep one base colour each.
+CAR_FLEET = (  # (share, RGB)
+    (0.25, (0.90, 0.90, 0.88)),  # white
+    (0.20, (0.07, 0.07, 0.08)),  # black
+    (0.17, (0.42, 0.43, 0.45)),  # grey
+    (0.12, (0.70, 0.71, 0.73)),  # silver
+    (0.09, (0.10, 0.18, 0.45)),  # blue
+    (0.09, (0.60, 0.08, 0.08)),  # red
+    (0.04, (0.60, 0.52, 0.40)),  # beige / brown
+    (0.02, (0.12, 0.35, 0.18)),  # green
+    (0.02, (0.90, 0.75, 0.15)),  # yellow
+)
 EGO_LWH = (4.08, 1.85, 1.56)
 MOVING_SPEED = 0.5  # m/s: above it a vehicle or pedestrian is "moving"
 
@@ -67,11 +82,17 @@ class AgentList:
     def add_path(self, name: str, path: np.ndarray, attribute: str, lwh: np.ndarray | None = None) -> np.ndarray:
         """Add an agent following ``path`` (S, 3) of (x, y, unwrapped yaw) at ``times``; returns its (l, w, h)."""
         lwh = self.size(name) if lwh is None else lwh
-        colour = np.clip(np.array(BASE_COLOUR[name]) * float(self.rng.uniform(0.75, 1.15)) + self.rng.normal(0, 0.05, 3), 0, 1)
+        colour = np.clip(np.array(self._base_colour(name)) * float(self.rng.uniform(0.75, 1.15)) + self.rng.normal(0, 0.05, 3), 0, 1)
         attr = ATTRIBUTE_INDEX[attribute] if attribute else -1
         self.rows.append((CLASS_INDEX[name], attr, *lwh, *colour))
         self.paths.append(np.asarray(path, dtype=np.float64))
         return lwh
+
+    def _base_colour(self, name: str) -> tuple[float, float, float]:
+        if name != "car":
+            return BASE_COLOUR[name]
+        shares = np.array([share for share, _ in CAR_FLEET])
+        return CAR_FLEET[int(self.rng.choice(len(CAR_FLEET), p=shares / shares.sum()))][1]
 
     def freeze(self) -> "Agents":
         a = np.array(self.rows, dtype=np.float64).reshape(-1, 8)
