@@ -64,7 +64,8 @@ def _train(name: str, seed: int, overrides: list[str], args, data: list[str], ep
     done = out / "done.json"
     if not done.is_file():
         sets = [*data, *overrides, f"train.seed={seed}", f"train.epochs={epochs}", f"train.eval_every={epochs}", "train.progress=false"]
-        command = [sys.executable, "-m", "ego3rt", "train", "--config", args.config, "--out", str(out),
+        root = next(s.split("=", 1)[1] for s in data if s.startswith("data.dataroot="))
+        command = [sys.executable, "-m", "ego3rt", "train", "--config", args.config, "--data", root, "--out", str(out),
                    *(["--resume"] if (out / "checkpoints").is_dir() else []), *sum((["--set", s] for s in sets), [])]
         started = time.perf_counter()
         finished = subprocess.run(command, capture_output=True, text=True)

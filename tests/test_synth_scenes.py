@@ -77,7 +77,19 @@ def test_moving_agents_head_where_they_go_and_some_turn():
 ORIENTED = ("car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle")
 
 
-def test_headings_are_not_symmetric_under_a_half_turn(tiny_world):
+HEADING_WORLD = ["scenes=8", "val_scenes=1", "samples_per_scene=2", "image_size=[64, 36]"]  # tiny's town, more scenes
+
+
+@pytest.fixture(scope="module")
+def heading_world(tmp_path_factory):
+    """Eight scenes of the tiny preset's town at thumbnail size: the rarer oriented classes (one
+    construction vehicle per scene) need more than the tiny world's two scenes to be counted."""
+    from ego3rt.synth import generate
+
+    return generate(tmp_path_factory.mktemp("headings") / "w", load_synth_config("tiny", HEADING_WORLD))
+
+
+def test_headings_are_not_symmetric_under_a_half_turn(heading_world):
     """From the annotation tables: per class with an orientation, agents along a road face the way
     right-hand traffic goes on their side of it (Town.traffic_heading) far more often than the
     opposite way (carparks, intersections and crossings have no side and are left out). A world drawing yaw or
@@ -86,8 +98,8 @@ def test_headings_are_not_symmetric_under_a_half_turn(tiny_world):
     from nuscenes.nuscenes import NuScenes
     from pyquaternion import Quaternion
 
-    nusc = NuScenes(tiny_world.version, str(tiny_world.dataroot), verbose=False)
-    town = SynthWorld(load_synth_config("tiny")).town
+    nusc = NuScenes(heading_world.version, str(heading_world.dataroot), verbose=False)
+    town = SynthWorld(load_synth_config("tiny", HEADING_WORLD)).town
     counts = {name: [0, 0] for name in ORIENTED}  # with the traffic, against it
     first = {}
     for ann in nusc.sample_annotation:  # one heading per instance: its first annotation
@@ -113,7 +125,7 @@ def test_cars_come_in_the_colours_of_a_fleet():
     dark (black) cars are both common, and there are blue and red ones; every other class keeps its colour."""
     from ego3rt.synth.agents import BASE_COLOUR
 
-    world = SynthWorld(load_synth_config("tiny", ["seed=5"]))
+    world = SynthWorld(load_synth_config("tiny", ["seed=5", "scenes=8"]))
     cars, others = [], []
     for scene in range(world.cfg.scenes):
         agents = world.scene(scene).agents

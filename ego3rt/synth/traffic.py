@@ -4,7 +4,8 @@ The ego drives along a lane of a two-lane-per-direction road, turning at an inte
 about half the scenes (:mod:`ego3rt.synth.routes`). Every scene has, near the ego: road works
 in the opposite kerb lane (barriers, cones, a construction vehicle, workers), a truck with a
 trailer that has just passed it, a bus ahead and a truck behind in its lane, a motorcyclist in
-its other lane, a cyclist, pedestrians, parked bicycles and a motorcycle on the walkways.
+its other lane, cars (one in its other lane ahead, oncoming ones, some parked at its kerb), a
+cyclist, pedestrians, parked bicycles and a motorcycle on the walkways.
 Elsewhere: lanes of moving (some turning) or queued traffic, kerb parking, carparks (some
 angled), pedestrians walking, standing or sitting on walkways and crossings, cyclists. Agents
 that would collide (checked every 0.1 s) with the ego or an earlier agent are dropped.
@@ -216,6 +217,20 @@ def build_scene(town: Town, rng: np.random.Generator, samples: int, density: flo
     # A motorcyclist in the ego's other lane, catching up from behind.
     out.add("motorcycle", lane_xy(road, s_start - direction * float(rng.uniform(8.0, 16.0)), direction, 1 - lane), ego_yaw,
             speed * float(rng.uniform(1.0, 1.2)), "cycle.with_rider", out.size("motorcycle", h=1.6))
+    # Everyday cars around the ego, as in any real frame (without them the staged trucks and bus took
+    # the places near the ego and cars stood mostly 30-40 m away): one in the ego's other lane ahead,
+    # oncoming ones in the opposite inner lane ahead (past the convoy), and, when the ego keeps to the
+    # inner lane, cars parked at its kerb. Those that would collide with an earlier agent are dropped.
+    out.add("car", lane_xy(road, s_start + direction * float(rng.uniform(6.0, 25.0)), direction, 1 - lane), ego_yaw,
+            speed * float(rng.uniform(0.85, 1.05)), "vehicle.moving")
+    s_oncoming = s_start + direction * float(rng.uniform(20.0, 35.0))
+    for _ in range(int(rng.integers(1, 3))):
+        out.add("car", lane_xy(road, s_oncoming, -direction, 0), road.heading(-direction), float(rng.uniform(5.0, 11.0)), "vehicle.moving")
+        s_oncoming += direction * float(rng.uniform(12.0, 30.0))
+    if lane == 0:
+        for s_park in (s_mid - direction * float(rng.uniform(8.0, 30.0)), s_mid + direction * float(rng.uniform(8.0, 30.0))):
+            out.add("car", lane_xy(road, s_park, direction, 1, 0.4), ego_yaw + float(rng.normal(0.0, PARKED_YAW_SD)), 0.0,
+                    "vehicle.parked" if rng.random() < 0.7 else "vehicle.stopped")
     # A cyclist riding on the walkway, parked cycles by the kerb, people on both walkways.
     side = int(rng.choice([1, -1]))
     across = np.sign(road.lane_offset(side, 1)) * (road.half_width + 0.6)
