@@ -1,0 +1,42 @@
+"""Every variant of benchmarks/bench_ablations.py builds the model it names: the one switch is honoured end to end."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ego3rt.config import load_run_config
+from ego3rt.model import build_model
+from ego3rt.model.lift_splat import LiftSplat
+from ego3rt.model.oft import OrthographicFeatures
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from bench_ablations import variants  # noqa: E402
+
+
+def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
+    base_cfg = load_run_config("tiny")
+    table = variants(base_cfg)
+    assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "one-point", "half-eyes", "lss", "oft"}
+    models = {name: build_model(load_run_config("tiny", overrides)) for name, overrides in table.items()}
+    base = models["ego3rt"]
+    layers = lambda m: list(m.decoder.layers)  # noqa: E731
+    assert base.eyes.layout == "polar" and all(l.polar_attention is not None for l in layers(base))
+    assert all(l.mvaa.sampling_offsets is not None and l.mvaa.points == base_cfg.model.decoder.mvaa_points for l in layers(base))
+
+    rect = models["rect-grid"]
+    assert rect.eyes.layout == "rect" and all(l.polar_attention is None for l in layers(rect))
+    assert abs(rect.eyes.shape[0] * rect.eyes.shape[1] - base.eyes.shape[0] * base.eyes.shape[1]) <= 0.05 * base.eyes.shape[0] * base.eyes.shape[1]
+    assert models["no-polar-attn"].eyes.layout == "polar" and all(l.polar_attention is None for l in layers(models["no-polar-attn"]))
+    assert all(l.mvaa.sampling_offsets is None for l in layers(models["fixed-offsets"]))
+    assert all(l.mvaa.points == 1 for l in layers(models["one-point"]))
+    assert models["half-eyes"].eyes.shape == (base.eyes.shape[0], base.eyes.shape[1] // 2)
+    assert isinstance(models["lss"].lift, LiftSplat) and models["lss"].decoder is None and models["lss"].eyes is None
+    assert isinstance(models["oft"].lift, OrthographicFeatures) and models["oft"].decoder is None
+    # everything outside the view transform is shared: same backbone, BEV encoder and heads
+    shared = ("image_features.backbone", "bev_encoder", "det_head", "seg_head")
+    for name, model in models.items():
+        for prefix in shared:
+            a = {k: v.shape for k, v in base.state_dict().items() if k.startswith(prefix)}
+            b = {k: v.shape for k, v in model.state_dict().items() if k.startswith(prefix)}
+            assert a == b, (name, prefix)
