@@ -8,7 +8,9 @@ preset, or ``--data``) and differs only in its epoch budget (``multiple x train.
 preset; the learning-rate schedule stretches with it). Each is scored on the world's validation
 split by the devkit's DetectionEval and the map IoU, as ``make demo`` scores its run. Writes
 ``learning.json``, ``learning.md`` (the table) and ``learning.png`` (metrics against training
-samples seen). Not part of CI: 1 + 2 + 4 = 7 times the demo's training time.
+samples seen). Not part of CI: 1 + 2 + 4 = 7 times the demo's training time. A finished run is
+reused: ``make demo``'s ``runs/demo/train`` copied to ``OUT/x1`` (with ``--data runs/demo/world``,
+the same data root string) is the 1x run, if a ``done.json`` with its training minutes is beside it.
 """
 
 from __future__ import annotations
@@ -28,9 +30,14 @@ def _run(cfg, out: Path) -> dict:
     from ego3rt.eval.pipeline import headline
     from ego3rt.train.loop import train
 
+    from ego3rt.train.pointers import holds_a_run
+
+    done = out / "done.json"  # a finished run is reused (its training minutes recorded when it finished)
     started = time.perf_counter()
-    best = train(cfg, out, resume=(out / "last").exists())
-    minutes = (time.perf_counter() - started) / 60
+    best = train(cfg, out, resume=bool(holds_a_run(out)) if out.is_dir() else False)
+    if not done.is_file():
+        done.write_text(json.dumps({"train_minutes": (time.perf_counter() - started) / 60}))
+    minutes = json.loads(done.read_text())["train_minutes"]
     metrics = json.loads(sorted((out / "eval").glob("step_*/metrics.json"))[-1].read_text())
     flat = headline(metrics)
     per_class = {name: row["AP"] for name, row in (metrics.get("detection") or {}).get("per_class", {}).items()}
@@ -94,7 +101,8 @@ def main() -> int:
         rows = []
         for multiple in multiples:
             epochs = base.train.epochs * multiple
-            cfg = load_run_config(args.config, [*data, *args.overrides, f"train.epochs={epochs}", f"train.eval_every={epochs}",
+            every = base.train.eval_every * multiple if base.train.eval_every > 0 else epochs  # the preset's evaluations, stretched
+            cfg = load_run_config(args.config, [*data, *args.overrides, f"train.epochs={epochs}", f"train.eval_every={every}",
                                                 "train.progress=false"])
             print(f"[bench_learning] {multiple}x: {epochs} epochs", flush=True)
             row = {"multiple": multiple, "epochs": epochs, **_run(cfg, args.out / f"x{multiple}")}
