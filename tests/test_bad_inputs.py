@@ -429,7 +429,7 @@ def test_ctrl_c_is_one_line_exit_130_and_leaves_no_temporary_files(command: str,
     """SIGINT to the whole process group, as a terminal's Ctrl-C sends it (the workers get it too)."""
     world, _, cache = shared
     if command == "synth":
-        argv = ["synth", "--preset", "tiny", "--out", str(tmp_path / "w"), "--scenes", "6", "--set", "workers=2"]
+        argv = ["synth", "--preset", "tiny", "--out", str(tmp_path / "w"), "--scenes", "40", "--set", "workers=2"]  # long enough to be interrupted mid-way
         started = lambda: any(p.name.startswith(".w.partial-") for p in tmp_path.iterdir())  # noqa: E731
     else:
         argv = ["train", *TRAIN, "--data", str(world), "--out", str(tmp_path / "run"), "--set", "train.max_steps=50",
