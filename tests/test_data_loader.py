@@ -60,3 +60,13 @@ def test_bad_image_loaded_by_a_subprocess_is_one_line(tiny_world, tmp_path: Path
     message = str(info.value)
     assert "\n" not in message and "Traceback" not in message and "DataLoader" not in message
     assert message.startswith(f"{image}: corrupt image")
+
+
+def test_a_worker_gets_everything_pickled(tiny_world) -> None:
+    """Workers started with spawn / forkserver (macOS's default, or under a spawned parent) receive the
+    dataset, collate and init functions pickled: none may be a closure."""
+    import pickle
+
+    loader = build_loader(_config(tiny_world), "synth_train", train=True, batch_size=2, workers=1)
+    for part in (loader.dataset, loader.collate_fn, loader.worker_init_fn):
+        pickle.loads(pickle.dumps(part))

@@ -54,16 +54,20 @@ class WorkerSafe(Dataset):
         return getattr(self.dataset, name)
 
 
-def collate_or_failure(collate: Callable[[list[Any]], Any]) -> Callable[[list[Any]], Any]:
-    """``collate`` that passes on the first :class:`LoadFailure` of a batch instead of collating it."""
+class collate_or_failure:
+    """``collate`` that passes on the first :class:`LoadFailure` of a batch instead of collating it.
 
-    def collate_fn(samples: list[Any]) -> Any:
+    A class, not a closure: loader workers started with ``spawn`` or ``forkserver`` (the default on
+    macOS, or under a spawned parent) receive the collate function pickled."""
+
+    def __init__(self, collate: Callable[[list[Any]], Any]) -> None:
+        self.collate = collate
+
+    def __call__(self, samples: list[Any]) -> Any:
         for sample in samples:
             if isinstance(sample, LoadFailure):
                 return sample
-        return collate(samples)
-
-    return collate_fn
+        return self.collate(samples)
 
 
 class ReportingLoader(DataLoader):
