@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests.train_helpers import crashing_at_step
 import torch
 from torch.utils.data import DistributedSampler
 
@@ -63,16 +65,8 @@ def test_resume_loads_only_the_samples_still_to_train(world: Path, tmp_path: Pat
                "data.photometric=true", "train.augment.enabled=true")
     train(cfg, tmp_path / "straight")
     parts = ego3rt_parts()
-    calls = {"n": 0}
-
-    def stop_in_step_4(model, batch, device, cfg):
-        calls["n"] += 1
-        if calls["n"] == 4:
-            raise RuntimeError("killed")
-        return parts.losses(model, batch, device, cfg)
-
     with pytest.raises(RuntimeError, match="killed"):
-        train(cfg, tmp_path / "resumed", parts=replace(parts, losses=stop_in_step_4))
+        train(cfg, tmp_path / "resumed", parts=crashing_at_step(parts, 4))
     assert load_checkpoint(tmp_path / "resumed" / "last")[1]["step"] == 3
     loaded = []
     original = NuScenesDataset.load

@@ -6,6 +6,8 @@ import json
 from pathlib import Path
 
 import pytest
+
+from tests.train_helpers import crashing_at_step
 import torch
 
 from ego3rt.cli import main
@@ -151,7 +153,6 @@ def test_torchrun_module_two_gloo_processes_match_one(world: Path, tmp_path: Pat
 def test_resume_is_exact_with_augmentation_and_photometric_distortion(world: Path, tmp_path: Path, workers: int) -> None:
     """Real data pipeline, photometric distortion and BEV augmentation: 3 steps straight == 2, crash in the
     second epoch, resume; also with a (persistent) loader worker, whose draws must not carry over epochs."""
-    from dataclasses import replace
 
     from ego3rt.train.parts import ego3rt_parts
 
@@ -160,16 +161,8 @@ def test_resume_is_exact_with_augmentation_and_photometric_distortion(world: Pat
                                    "train.eval_every=0"])
     parts = ego3rt_parts()
     train(cfg, tmp_path / "straight", parts=parts)
-    calls = {"n": 0}
-
-    def crash_in_step_3(model, batch, device, cfg):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise RuntimeError("killed")
-        return parts.losses(model, batch, device, cfg)
-
     with pytest.raises(RuntimeError, match="killed"):
-        train(cfg, tmp_path / "resumed", parts=replace(parts, losses=crash_in_step_3))
+        train(cfg, tmp_path / "resumed", parts=crashing_at_step(parts, 3))
     assert load_checkpoint(tmp_path / "resumed" / "last")[1]["step"] == 2  # the start of epoch 1 (2 samples, batch 1)
     train(cfg, tmp_path / "resumed", resume=True, parts=parts)
     a = load_checkpoint(tmp_path / "straight" / "last")[1]["model"]
