@@ -18,6 +18,7 @@ import sys
 import traceback
 import warnings
 
+from ego3rt import interrupts
 from ego3rt.errors import UserError
 
 # Subcommand name -> module. Keep in the order a user meets them.
@@ -81,6 +82,7 @@ def _main(argv: list[str] | None) -> int:
         parser.print_help()
         print(f"error: ego3rt: expected a command, one of {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
+    interrupts.install()
     try:
         return int(args._run(args) or 0)
     except UserError as error:

@@ -424,8 +424,9 @@ def test_bad_input_found_while_running_is_one_line_and_nothing_lost(case: Case, 
     run_case(case, shared, tmp_path)
 
 
-# synth is slow-marked: on a loaded machine synth has twice finished with exit 0 after the SIGINT (an
-# interrupt lost around the fork of its pool, not understood yet); a known bug, see the issue notes.
+# synth is slow-marked: on a loaded machine synth twice finished with exit 0 after the SIGINT. Not
+# reproduced since (20 tries, idle and loaded); a KeyboardInterrupt swallowed by Python (raised in a
+# __del__ or a finalizer) would do it, and ego3rt.interrupts now stops the commit after one (tests/test_interrupts.py).
 @pytest.mark.parametrize("command", [pytest.param("synth", marks=pytest.mark.slow), pytest.param("train", marks=pytest.mark.slow)])
 def test_ctrl_c_is_one_line_exit_130_and_leaves_no_temporary_files(command: str, shared, tmp_path: Path) -> None:
     """SIGINT to the whole process group, as a terminal's Ctrl-C sends it (the workers get it too)."""

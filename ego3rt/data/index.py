@@ -37,6 +37,7 @@ from ego3rt.data.maps import map_targets
 from ego3rt.data.records import sample_record
 from ego3rt.data.tables import map_folder, open_map, open_nuscenes, split_scenes, table_files
 from ego3rt.errors import UserError
+from ego3rt.interrupts import raise_if_interrupted
 
 INDEX_FORMAT = 1
 
@@ -235,6 +236,7 @@ def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False, 
     tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
     try:
         skipped, total = _write(cfg, split, skip_bad, expected, tmp, allow_missing)
+        raise_if_interrupted()
         try:
             os.rename(tmp, final)
         except OSError:  # another process finished the same index first, or a stale folder is in the way

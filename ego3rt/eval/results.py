@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from ego3rt.classes import ATTRIBUTES, DETECTION_CLASSES
+from ego3rt.interrupts import raise_if_interrupted
 from ego3rt.geometry.boxes import BOX_DIM, VX, VY, nuscenes_from_boxes
 
 MAX_BOXES_PER_SAMPLE = 500  # the devkit's detection_cvpr_2019 max_boxes_per_sample
@@ -168,6 +169,7 @@ def write_json(path: str | Path, data: Any, indent: int | None = None) -> Path:
         os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "w") as f:
             json.dump(data, f, allow_nan=False, indent=indent)
+        raise_if_interrupted()
         os.replace(tmp, path)
     except OSError as error:
         if tmp is not None:

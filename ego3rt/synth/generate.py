@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from ego3rt.interrupts import raise_if_interrupted
 from ego3rt.outputs import os_refusal
 from ego3rt.synth.config import SynthConfig
 from ego3rt.synth.ground import semantic_prior
@@ -220,6 +221,7 @@ def generate(out_dir: Path, cfg: SynthConfig, overwrite: bool = False) -> World:
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
         splits = _write(tmp, cfg, world)
+        raise_if_interrupted()  # a Ctrl-C whose exception was swallowed still stops the rename
         if out_dir.exists():
             trash = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}"
             out_dir.rename(trash)

@@ -37,6 +37,7 @@ from safetensors.torch import save as save_safetensors
 
 from ego3rt.config.loader import from_dict, to_dict
 from ego3rt.errors import UserError
+from ego3rt.interrupts import raise_if_interrupted
 from ego3rt.train.pointers import MARKER, last_checkpoint, read_pointer, resolve_checkpoint, step_folders, write_pointer
 from ego3rt.train.rng import capture_rng, restore_rng
 
@@ -104,6 +105,7 @@ def save_checkpoint(run_dir: Path, model_state: dict[str, torch.Tensor], train_s
         _fsync_write(temporary / STATE, state)
         _fsync_write(temporary / CONFIG, yaml.safe_dump(to_dict(cfg), sort_keys=False).encode())
         _fsync_write(temporary / MARKER, json.dumps(marker, indent=1).encode())  # written last: marks completeness
+        raise_if_interrupted()
         if final.exists():  # the same step saved again: swap it
             trash = root / f".tmp-old-{final.name}-{os.getpid()}"
             os.rename(final, trash)
