@@ -15,16 +15,15 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
-import torch
 
 from ego3rt.train.checkpoint import load_checkpoint
 from ego3rt.train.logging import read_log
 from tests.test_resume_sigkill import SETTINGS as SINGLE_SETTINGS
 from tests.test_resume_sigkill import _identical, _tensors
+from tests.train_helpers import start_until_checkpoint
 
 pytestmark = pytest.mark.slow
 
@@ -64,14 +63,7 @@ def _children(pid: int) -> list[int]:
 
 def _kill_after_step(command: list[str], run: Path, step: int) -> None:
     """Start torchrun and SIGKILL both ranks (each its own session, with its loader workers), then torchrun."""
-    marker = run / "checkpoints" / f"step_{step:08d}" / "ego3rt.json"
-    process = subprocess.Popen(command, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    deadline = time.monotonic() + 900
-    while not marker.exists():
-        if process.poll() is not None:
-            raise AssertionError(f"training ended before step {step}: {process.stderr.read().decode()[-2000:]}")
-        assert time.monotonic() < deadline, "no checkpoint in time"
-        time.sleep(0.01)
+    process = start_until_checkpoint(command, _env(), run, step, timeout=900)
     for worker in _children(process.pid):
         try:
             os.killpg(worker, signal.SIGKILL)  # torchrun starts every rank in a session of its own

@@ -14,13 +14,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
 
 from ego3rt.train.checkpoint import load_checkpoint
+from tests.train_helpers import start_until_checkpoint
 
 pytestmark = pytest.mark.slow
 
@@ -59,15 +59,7 @@ def _train(world: Path, out: Path, workers: int, *extra: str) -> None:
 
 def _kill_after_step(world: Path, out: Path, workers: int, step: int) -> None:
     """Start training and SIGKILL the whole process group once checkpoint ``step`` is complete."""
-    marker = out / "checkpoints" / f"step_{step:08d}" / "ego3rt.json"
-    process = subprocess.Popen(_command(world, out, workers), env=_env(), stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, start_new_session=True)
-    deadline = time.monotonic() + 600
-    while not marker.exists():
-        if process.poll() is not None:
-            raise AssertionError(f"training ended before step {step}: {process.stderr.read().decode()[-2000:]}")
-        assert time.monotonic() < deadline, "no checkpoint in time"
-        time.sleep(0.01)
+    process = start_until_checkpoint(_command(world, out, workers), _env(), out, step, timeout=600)
     os.killpg(process.pid, signal.SIGKILL)  # the loader workers too, as when a machine goes down
     process.wait()
     process.stderr.close()
