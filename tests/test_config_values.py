@@ -36,6 +36,7 @@ BAD = [
     ("data.cameras=[CAM_FRONT, CAM_FRONT]", "data.cameras", "distinct camera channels"),
     ("data.contrast=1.5", "data.contrast", "a number in [0, 1], got 1.5"),
     ("data.index_workers=-2", "data.index_workers", "an integer >= 0, got -2"),
+    ("data.min_train_visibility=5", "data.min_train_visibility", "a number in [0, 4], got 5"),
 ]
 
 

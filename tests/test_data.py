@@ -378,3 +378,28 @@ def test_dataset_pickles_without_the_map_data(world: Path) -> None:
     again = pickle.loads(pickle.dumps(dataset))
     assert isinstance(again.index.maps, np.memmap) and again.index.maps.filename == dataset.index.maps.filename
     assert torch.equal(again[1].maps, dataset[1].maps) and torch.equal(again[1].images, dataset[1].images)
+
+
+def test_min_train_visibility_leaves_out_hidden_boxes_in_training_only(tiny_world, tmp_path: Path) -> None:
+    from ego3rt.config import load_run_config
+    from ego3rt.data.tables import open_nuscenes
+
+    base = [f"data.dataroot={tiny_world.dataroot}", f"data.version={tiny_world.version}", f"data.cache_dir={tmp_path}"]
+    nusc = open_nuscenes(tiny_world.dataroot, tiny_world.version)
+    rank = {v["token"]: ["v0-40", "v40-60", "v60-80", "v80-100"].index(v["level"]) + 1 for v in nusc.visibility}
+    everything = NuScenesDataset(load_run_config("tiny", base), "synth_train", train=False)
+    levels = []
+    for i in range(len(everything)):
+        record = everything.index.records[i]
+        expected = [rank[nusc.get("sample_annotation", t)["visibility_token"]] for t in record["annotation_tokens"]]
+        assert record["visibility"].tolist() == expected  # the levels of the devkit's tables, box by box
+        levels += expected
+    assert min(levels) == 1 and max(levels) == 4  # the tiny world has hidden and fully visible boxes
+    strict = load_run_config("tiny", [*base, "data.min_train_visibility=3", "data.photometric=false"])
+    train = NuScenesDataset(strict, "synth_train", train=True)
+    val = NuScenesDataset(strict, "synth_train", train=False)
+    for i in range(len(train)):
+        visible = everything.index.records[i]["visibility"] >= 3
+        torch.testing.assert_close(train[i].boxes, everything[i].boxes[visible])
+        assert torch.equal(train[i].labels, everything[i].labels[visible])
+        torch.testing.assert_close(val[i].boxes, everything[i].boxes)  # evaluation keeps every box

@@ -59,6 +59,10 @@ class DataConfig:
     index_workers: int = 0
     # Refuse to build a missing index (training on a cluster: run `ego3rt index` once beforehand).
     index_required: bool = False
+    # Training targets only: leave out boxes whose nuScenes visibility level (1: 0-40 %, 2: 40-60 %,
+    # 3: 60-80 %, 4: 80-100 % of the object visible in the 6 images) is below this; 0 keeps every box
+    # the devkit keeps (the authors' choice). Evaluation always scores every box the devkit keeps.
+    min_train_visibility: int = 0
     # Skip samples with bad input (with a warning and a count) instead of raising.
     skip_bad: bool = False
 
@@ -81,6 +85,7 @@ class DataConfig:
         in_range(0.0, 1.0, contrast=self.contrast, saturation=self.saturation)
         in_range(0.0, 180.0, hue=self.hue)
         at_least(0, index_workers=self.index_workers)
+        in_range(0, 4, min_train_visibility=self.min_train_visibility)
 
     def split(self, train: bool) -> str:
         return self.train_split if train else self.val_split

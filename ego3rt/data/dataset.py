@@ -119,13 +119,17 @@ class NuScenesDataset(Dataset):
         images = None if self.raw_images else raw.finish()[0]
         cameras = CameraRig(intrinsics=intrinsics[None], ego_from_cam=poses[None], image_size=size, valid=valid)  # 1 n
         maps = self.index.map_of(i)
+        keep = slice(None)
+        if self.train and data.min_train_visibility:  # unknown visibility (0) is kept
+            level = record["visibility"]
+            keep = (level >= data.min_train_visibility) | (level == 0)
         return Sample(
             images=images,
             raw=raw if self.raw_images else None,
             cameras=cameras,
-            boxes=record["boxes"].float(),
-            labels=record["labels"].clone(),
-            attributes=record["attributes"].clone(),
+            boxes=record["boxes"][keep].float(),
+            labels=record["labels"][keep].clone(),
+            attributes=record["attributes"][keep].clone(),
             maps=None if maps is None else torch.from_numpy(maps).float(),
             sample_token=record["token"],
             global_from_bev=record["global_from_bev"].clone(),

@@ -108,11 +108,26 @@ def image_record(nusc, sample: dict[str, Any], channel: str, lidar_pose: dict[st
     }
 
 
+VISIBILITY_LEVELS = ("v0-40", "v40-60", "v60-80", "v80-100")  # nuScenes visibility.json, tokens "1".."4"
+
+
+def _visibility_level(nusc, ann: dict[str, Any]) -> int:
+    """1..4 for the annotation's visibility level (0-40 % ... 80-100 % visible), 0 when it has none."""
+    token = ann.get("visibility_token")
+    if not token:
+        return 0
+    try:
+        level = nusc.get("visibility", token)["level"]
+    except KeyError:
+        return 0
+    return VISIBILITY_LEVELS.index(level) + 1 if level in VISIBILITY_LEVELS else 0
+
+
 def box_targets(nusc, sample: dict[str, Any], bev_from_global: torch.Tensor, grid: BevGrid) -> dict[str, Any]:
     """Filtered boxes (M, 9) float64 in the BEV frame, labels (M,), attributes (M,) (-1: none), tokens."""
     from nuscenes.eval.detection.utils import category_to_detection_name
 
-    rows, labels, attributes, tokens = [], [], [], []
+    rows, labels, attributes, visibility, tokens = [], [], [], [], []
     for ann_token in sample["anns"]:
         ann = nusc.get("sample_annotation", ann_token)
         name = category_to_detection_name(ann["category_name"])
@@ -126,6 +141,7 @@ def box_targets(nusc, sample: dict[str, Any], bev_from_global: torch.Tensor, gri
             attribute = ATTRIBUTE_INDEX.get(nusc.get("attribute", ann["attribute_tokens"][0])["name"], -1)
         labels.append(CLASS_INDEX[name])
         attributes.append(attribute)
+        visibility.append(_visibility_level(nusc, ann))
         tokens.append(ann_token)
     if rows:
         table = torch.tensor(rows, dtype=torch.float64)
@@ -137,6 +153,7 @@ def box_targets(nusc, sample: dict[str, Any], bev_from_global: torch.Tensor, gri
         "boxes": boxes[keep],
         "labels": torch.tensor(labels, dtype=torch.long).reshape(-1)[keep],
         "attributes": torch.tensor(attributes, dtype=torch.long).reshape(-1)[keep],
+        "visibility": torch.tensor(visibility, dtype=torch.long).reshape(-1)[keep],
         "annotation_tokens": [t for t, k in zip(tokens, keep.tolist()) if k],
     }
 
