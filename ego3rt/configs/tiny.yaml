@@ -31,17 +31,17 @@ data:
   val_split: synth_val
 
 # From scratch on the CPU: a short warm-up, a higher lr, and the backbone at the full lr
-# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 18 epochs (810 steps): about 16 minutes on 2 cores in bf16 (AMX), so that `make demo` fits 20 minutes with the venv.
+# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps): 14-16 minutes on 2 cores in bf16 (AMX), so that `make demo` fits 20 minutes with the venv.
 train:
   mode: joint
-  epochs: 18
+  epochs: 15
   batch_size: 2
   workers: 1
   lr: 1.0e-3
   min_lr: 1.0e-4
   backbone_lr_mult: 1.0
   warmup_steps: 40
-  eval_every: 9
+  eval_every: 8
   log_every: 5
 
 # 1.5 m cells: objects in neighbouring cells would suppress each other's peaks under the 3x3 local maximum.
