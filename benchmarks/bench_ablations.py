@@ -1,7 +1,7 @@
 """Do the paper's claims hold? Its ablations and two classic view transforms, trained on equal terms.
 
     .venv/bin/python benchmarks/bench_ablations.py [--config tiny] [--world demo] [--seeds 0,1]
-        [--variants all] [--budget 1.0] [--speed] [--out runs/bench/ablations]
+        [--variants all] [--budget 1.0 | --epochs N] [--speed] [--out runs/bench/ablations]
 
 Every variant is the ``--config`` preset with one change, trained with the same budget (``--budget``
 x the preset's epochs), data (the ``--world`` synthetic world, generated once) and seeds, then scored
@@ -10,7 +10,7 @@ mIoU). Reported per variant: the mean over seeds and the spread (max - min), the
 and the training samples/s; ``--speed`` adds the forward time and peak memory of every variant at
 the tiny shapes and at the main preset's shapes, side by side in the same run. Writes
 ``ablations.json``, ``ablations.md`` and ``ablations.png``; a finished run is reused, so the
-benchmark resumes where it stopped.
+benchmark resumes where it stopped (one trained with other values of the keys set here is refused).
 
 Variants (one change each against the preset):
     ego3rt            the preset itself (polar eyes, polar attention, adaptive offsets)
@@ -57,13 +57,35 @@ def variants(cfg) -> dict[str, list[str]]:
     }
 
 
+def _check_reusable(out: Path, sets: list[str]) -> None:
+    """UserError when the finished run in ``out`` was trained with other values of the keys this benchmark sets."""
+    import yaml
+
+    from ego3rt.config.loader import parse_override
+    from ego3rt.errors import UserError
+    from ego3rt.train.pointers import last_checkpoint
+
+    checkpoint = last_checkpoint(out)
+    saved = yaml.safe_load((checkpoint / "config.yaml").read_text()) if checkpoint else None
+    for item in sets:
+        keys, value = parse_override(item)
+        found = saved
+        for key in keys:
+            found = found.get(key) if isinstance(found, dict) else None
+        if found != value:
+            raise UserError(f"{out}: a finished run with {'.'.join(keys)}={found!r}, this table needs {value!r}; "
+                            f"remove the folder or choose another --out")
+
+
 def _train(name: str, seed: int, overrides: list[str], args, data: list[str], epochs: int) -> dict:
     """Train one (variant, seed) in its own process (reused when finished); its metrics and speed."""
     out = args.out / f"{name}-seed{seed}"
     metrics_files = sorted((out / "eval").glob("step_*/metrics.json"))
     done = out / "done.json"
-    if not done.is_file():
-        sets = [*data, *overrides, f"train.seed={seed}", f"train.epochs={epochs}", f"train.eval_every={epochs}", "train.progress=false"]
+    sets = [*data, *overrides, f"train.seed={seed}", f"train.epochs={epochs}", f"train.eval_every={epochs}", "train.progress=false"]
+    if done.is_file():
+        _check_reusable(out, sets)
+    else:
         root = next(s.split("=", 1)[1] for s in data if s.startswith("data.dataroot="))
         command = [sys.executable, "-m", "ego3rt", "train", "--config", args.config, "--data", root, "--out", str(out),
                    *(["--resume"] if (out / "checkpoints").is_dir() else []), *sum((["--set", s] for s in sets), [])]
@@ -152,6 +174,7 @@ def main() -> int:
     parser.add_argument("--seeds", default="0,1")
     parser.add_argument("--variants", default="all", help="comma-separated names, or all")
     parser.add_argument("--budget", type=float, default=1.0, help="epochs as a multiple of the preset's train.epochs")
+    parser.add_argument("--epochs", type=int, help="epochs of every run (instead of --budget)")
     parser.add_argument("--speed", action="store_true", help="also time every variant's forward at tiny and main shapes")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", type=Path, default=Path("runs/bench/ablations"))
@@ -174,7 +197,9 @@ def main() -> int:
             raise UserError(f"--variants: unknown {', '.join(unknown)} (expected some of {', '.join(table)})")
         for name in chosen:
             load_run_config(args.config, [*data, *table[name]])  # a bad variant fails before any training
-        epochs = max(1, round(base.train.epochs * args.budget))
+        if args.epochs is not None and args.epochs < 1:
+            raise UserError(f"--epochs: expected a positive integer, got {args.epochs}")
+        epochs = args.epochs or max(1, round(base.train.epochs * args.budget))
         rows: dict[str, dict] = {}
         started = time.perf_counter()
         for name in chosen:

@@ -5,13 +5,15 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import pytest
+
 from ego3rt.config import load_run_config
 from ego3rt.model import build_model
 from ego3rt.model.lift_splat import LiftSplat
 from ego3rt.model.oft import OrthographicFeatures
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from bench_ablations import variants  # noqa: E402
+from bench_ablations import _check_reusable, variants  # noqa: E402
 
 
 def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
@@ -40,3 +42,17 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
             a = {k: v.shape for k, v in base.state_dict().items() if k.startswith(prefix)}
             b = {k: v.shape for k, v in model.state_dict().items() if k.startswith(prefix)}
             assert a == b, (name, prefix)
+
+
+def test_a_finished_run_is_reused_only_with_the_settings_of_the_table(tmp_path: Path) -> None:
+    from ego3rt.errors import UserError
+    from ego3rt.train.checkpoint import save_checkpoint
+
+    sets = ["model.view_transform=lss", "train.seed=1", "train.epochs=4", "train.progress=false"]
+    cfg = load_run_config("tiny", sets)
+    save_checkpoint(tmp_path / "run", build_model(cfg).state_dict(), {}, cfg, step=0, epoch=3, best=True)
+    _check_reusable(tmp_path / "run", sets)
+    with pytest.raises(UserError, match=r"run: a finished run with train.epochs=4, this table needs 3; remove the folder"):
+        _check_reusable(tmp_path / "run", [*sets[:2], "train.epochs=3"])
+    with pytest.raises(UserError, match=r"model.view_transform='lss', this table needs 'oft'"):
+        _check_reusable(tmp_path / "run", ["model.view_transform=oft"])
