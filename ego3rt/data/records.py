@@ -124,7 +124,8 @@ def _visibility_level(nusc, ann: dict[str, Any]) -> int:
 
 
 def box_targets(nusc, sample: dict[str, Any], bev_from_global: torch.Tensor, grid: BevGrid) -> dict[str, Any]:
-    """Filtered boxes (M, 9) float64 in the BEV frame, labels (M,), attributes (M,) (-1: none), tokens."""
+    """Filtered boxes (M, 9) float64 in the BEV frame, labels (M,), attributes (M,) (-1: none), visibility
+    levels (M,) (1..4, 0: none), tokens."""
     from nuscenes.eval.detection.utils import category_to_detection_name
 
     rows, labels, attributes, visibility, tokens = [], [], [], [], []
