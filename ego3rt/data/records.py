@@ -16,7 +16,7 @@ from typing import Any
 import torch
 from PIL import Image
 
-from ego3rt.classes import ATTRIBUTE_INDEX, CLASS_INDEX
+from ego3rt.classes import ATTRIBUTE_INDEX, CLASS_INDEX, VISIBILITY_LEVELS
 from ego3rt.errors import UserError
 from ego3rt.geometry.boxes import boxes_from_nuscenes
 from ego3rt.geometry.grid import BevGrid
@@ -108,7 +108,7 @@ def image_record(nusc, sample: dict[str, Any], channel: str, lidar_pose: dict[st
     }
 
 
-VISIBILITY_LEVELS = ("v0-40", "v40-60", "v60-80", "v80-100")  # nuScenes visibility.json, tokens "1".."4"
+VISIBILITY_RANK = {level: int(token) for token, level in VISIBILITY_LEVELS}  # "v0-40" -> 1 ... "v80-100" -> 4
 
 
 def _visibility_level(nusc, ann: dict[str, Any]) -> int:
@@ -117,10 +117,9 @@ def _visibility_level(nusc, ann: dict[str, Any]) -> int:
     if not token:
         return 0
     try:
-        level = nusc.get("visibility", token)["level"]
+        return VISIBILITY_RANK.get(nusc.get("visibility", token)["level"], 0)
     except KeyError:
         return 0
-    return VISIBILITY_LEVELS.index(level) + 1 if level in VISIBILITY_LEVELS else 0
 
 
 def box_targets(nusc, sample: dict[str, Any], bev_from_global: torch.Tensor, grid: BevGrid) -> dict[str, Any]:

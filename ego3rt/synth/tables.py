@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ego3rt.classes import ATTRIBUTES
+from ego3rt.classes import ATTRIBUTES, VISIBILITY_LEVELS
 from ego3rt.geometry.rig_file import RigSpec
 
 TABLE_NAMES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose", "log",
@@ -28,7 +28,6 @@ CATEGORIES = (
     "vehicle.trailer", "vehicle.truck", "flat.driveable_surface", "flat.other", "flat.sidewalk", "flat.terrain",
     "static.manmade", "static.other", "static.vegetation", "vehicle.ego",
 )
-VISIBILITY_LEVELS = (("1", "v0-40"), ("2", "v40-60"), ("3", "v60-80"), ("4", "v80-100"))
 
 
 def visibility_token(fraction: float) -> str:
