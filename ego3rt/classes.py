@@ -8,10 +8,10 @@ DETECTION_CLASSES = (
     "pedestrian", "motorcycle", "bicycle", "traffic_cone", "barrier",
 )
 
-# nuscenes.eval.detection.constants.ATTRIBUTE_NAMES, same order; -1 means "no attribute".
 # nuScenes visibility.json: (token, level), the level being the share of the object visible in the 6 images
 VISIBILITY_LEVELS = (("1", "v0-40"), ("2", "v40-60"), ("3", "v60-80"), ("4", "v80-100"))
 
+# nuscenes.eval.detection.constants.ATTRIBUTE_NAMES, same order; -1 means "no attribute".
 ATTRIBUTES = (
     "pedestrian.moving", "pedestrian.sitting_lying_down", "pedestrian.standing",
     "cycle.with_rider", "cycle.without_rider",
