@@ -52,9 +52,10 @@ def _plot(rows: list[dict], path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
     seen = [r["samples_seen"] for r in rows]
-    for key in ("mAP", "NDS", "mIoU", "iou/drivable_area", "mAOE"):
+    for key in ("mAP", "NDS", "car AP", "mIoU", "iou/drivable_area", "mAOE"):
         ax.plot(seen, [r.get(key) for r in rows], marker="o", label=key.replace("iou/", "IoU "))
     ax.set_xscale("log")
+    ax.minorticks_off()
     ax.set_xticks(seen, [f"{r['multiple']}x\n{r['samples_seen']}" for r in rows])
     ax.set_xlabel("training budget (x demo) / samples seen")
     ax.set_ylim(0, 1)
