@@ -1,7 +1,7 @@
 """Do the paper's claims hold? Its ablations and two classic view transforms, trained on equal terms.
 
     .venv/bin/python benchmarks/bench_ablations.py [--config tiny] [--world demo] [--seeds 0,1]
-        [--variants all] [--budget 1.0 | --epochs N] [--speed] [--out runs/bench/ablations]
+        [--variants all] [--budget 1.0 | --epochs N] [--speed | --speed-only] [--out runs/bench/ablations]
 
 Every variant is the ``--config`` preset with one change, trained with the same budget (``--budget``
 x the preset's epochs), data (the ``--world`` synthetic world, generated once) and seeds, then scored
@@ -11,6 +11,8 @@ and the training samples/s; ``--speed`` adds the forward time and peak memory of
 the tiny shapes and at the main preset's shapes, side by side in the same run. Writes
 ``ablations.json``, ``ablations.md`` and ``ablations.png``; a finished run is reused, so the
 benchmark resumes where it stopped (one trained with other values of the keys set here is refused).
+``--speed-only`` times the variants without training any (Ego3RT always among them, as the reference
+of the ratios) and writes ``speed.json`` and ``speed.md``.
 
 Variants (one change each against the preset):
     ego3rt            the preset itself (polar eyes, polar attention, adaptive offsets)
@@ -163,6 +165,43 @@ def _plot(rows: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _speed_table(args: argparse.Namespace) -> int:
+    """``--speed-only``: forward time and peak memory of the variants at tiny and main shapes, in one run."""
+    from ego3rt.config import load_run_config
+    from ego3rt.errors import UserError
+    from ego3rt.eval.results import finite_json, write_json
+
+    try:
+        table = variants(load_run_config(args.config, args.overrides))
+        chosen = list(table) if args.variants == "all" else args.variants.split(",")
+        unknown = [n for n in chosen if n not in table]
+        if unknown:
+            raise UserError(f"--variants: unknown {', '.join(unknown)} (expected some of {', '.join(table)})")
+        chosen = ["ego3rt", *(n for n in chosen if n != "ego3rt")]
+        main_table = variants(load_run_config("main"))
+        args.out.mkdir(parents=True, exist_ok=True)
+        rows = {}
+        for name in chosen:
+            print(f"[bench_ablations] timing {name}", flush=True)
+            rows[name] = {"speed_tiny": _speed(args.config, [*args.overrides, *table[name]]),
+                          "speed_main": _speed("main", main_table[name])}
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    ref = rows["ego3rt"]
+    lines = ["| variant | forward s, tiny | x Ego3RT | forward s, main | x Ego3RT | peak GB, main |", "|---|---|---|---|---|---|"]
+    for name, row in rows.items():
+        tiny, main_ = row["speed_tiny"]["forward_s"], row["speed_main"]["forward_s"]
+        lines.append(f"| {name} | {tiny:.3f} | {tiny / ref['speed_tiny']['forward_s']:.2f} | {main_:.1f} | "
+                     f"{main_ / ref['speed_main']['forward_s']:.2f} | {row['speed_main']['peak_mib'] / 1024:.1f} |")
+    text = "\n".join(lines)
+    print(text)
+    (args.out / "speed.md").write_text(text + "\n")
+    write_json(args.out / "speed.json", finite_json({"config": args.config, "cpus": os.cpu_count(), "rows": rows}), indent=1)
+    print(f"wrote {args.out / 'speed.json'}, {args.out / 'speed.md'}")
+    return 0
+
+
 def main() -> int:
     from ego3rt.config import load_run_config
     from ego3rt.errors import UserError
@@ -176,9 +215,12 @@ def main() -> int:
     parser.add_argument("--budget", type=float, default=1.0, help="epochs as a multiple of the preset's train.epochs")
     parser.add_argument("--epochs", type=int, help="epochs of every run (instead of --budget)")
     parser.add_argument("--speed", action="store_true", help="also time every variant's forward at tiny and main shapes")
+    parser.add_argument("--speed-only", action="store_true", help="only time the variants (no training)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", type=Path, default=Path("runs/bench/ablations"))
     args = parser.parse_args()
+    if args.speed_only:
+        return _speed_table(args)
     try:
         seeds = [int(s) for s in args.seeds.split(",")]
         from ego3rt.demo import prepare_world
