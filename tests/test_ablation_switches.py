@@ -56,3 +56,32 @@ def test_a_finished_run_is_reused_only_with_the_settings_of_the_table(tmp_path: 
         _check_reusable(tmp_path / "run", [*sets[:2], "train.epochs=3"])
     with pytest.raises(UserError, match=r"model.view_transform='lss', this table needs 'oft'"):
         _check_reusable(tmp_path / "run", ["model.view_transform=oft"])
+
+
+def test_speed_only_times_the_variants_against_ego3rt_without_training(tmp_path: Path, monkeypatch) -> None:
+    import argparse
+    import json
+
+    import bench_ablations
+
+    calls = []
+
+    def fake_speed(preset: str, overrides: list[str]) -> dict[str, float]:
+        calls.append((preset, tuple(overrides)))
+        cost = 2.0 if "model.decoder.mvaa_points=1" in overrides else 4.0  # a fake: the one-point model runs twice as fast
+        return {"forward_s": cost * (10 if preset == "main" else 1), "peak_mib": 1024.0}
+
+    monkeypatch.setattr(bench_ablations, "_speed", fake_speed)
+    table = variants(load_run_config("tiny"))
+    assert "model.decoder.mvaa_points=1" in table["one-point"], "the fake above keys on the one-point switch"
+    args = argparse.Namespace(config="tiny", overrides=[], variants="one-point", out=tmp_path / "speed")
+    assert bench_ablations._speed_table(args) == 0
+    assert [p for p, _ in calls] == ["tiny", "main", "tiny", "main"]  # Ego3RT added first, as the reference
+    rows = json.loads((tmp_path / "speed" / "speed.json").read_text())["rows"]
+    assert list(rows) == ["ego3rt", "one-point"]
+    text = (tmp_path / "speed" / "speed.md").read_text()
+    assert "| ego3rt | 4.000 | 1.00 | 40.0 | 1.00 | 1.0 |" in text and "| one-point | 2.000 | 0.50 | 20.0 | 0.50 | 1.0 |" in text
+    assert not (tmp_path / "speed" / "ablations.json").exists() and not (tmp_path / "speed" / "world").exists()
+
+    bad = argparse.Namespace(config="tiny", overrides=[], variants="nope", out=tmp_path / "bad")
+    assert bench_ablations._speed_table(bad) == 2 and not (tmp_path / "bad").exists()
