@@ -165,6 +165,17 @@ def _plot(rows: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _chosen(table: dict[str, list[str]], spec: str) -> list[str]:
+    """The variants named by ``--variants`` ("all" or comma-separated names); UserError for an unknown name."""
+    from ego3rt.errors import UserError
+
+    chosen = list(table) if spec == "all" else spec.split(",")
+    unknown = [n for n in chosen if n not in table]
+    if unknown:
+        raise UserError(f"--variants: unknown {', '.join(unknown)} (expected some of {', '.join(table)})")
+    return chosen
+
+
 def _speed_table(args: argparse.Namespace) -> int:
     """``--speed-only``: forward time and peak memory of the variants at tiny and main shapes, in one run."""
     from ego3rt.config import load_run_config
@@ -173,11 +184,7 @@ def _speed_table(args: argparse.Namespace) -> int:
 
     try:
         table = variants(load_run_config(args.config, args.overrides))
-        chosen = list(table) if args.variants == "all" else args.variants.split(",")
-        unknown = [n for n in chosen if n not in table]
-        if unknown:
-            raise UserError(f"--variants: unknown {', '.join(unknown)} (expected some of {', '.join(table)})")
-        chosen = ["ego3rt", *(n for n in chosen if n != "ego3rt")]
+        chosen = ["ego3rt", *(n for n in _chosen(table, args.variants) if n != "ego3rt")]
         main_table = variants(load_run_config("main"))
         args.out.mkdir(parents=True, exist_ok=True)
         rows = {}
@@ -223,6 +230,9 @@ def main() -> int:
         return _speed_table(args)
     try:
         seeds = [int(s) for s in args.seeds.split(",")]
+        if args.epochs is not None and args.epochs < 1:
+            raise UserError(f"--epochs: expected a positive integer, got {args.epochs}")
+        chosen = _chosen(variants(load_run_config(args.config, args.overrides)), args.variants)  # before the world is made
         from ego3rt.demo import prepare_world
         from ego3rt.synth.config import load_synth_config
 
@@ -233,14 +243,8 @@ def main() -> int:
                 f"data.train_split={synth.train_split}", f"data.val_split={synth.val_split}", *args.overrides]
         base = load_run_config(args.config, data)
         table = variants(base)
-        chosen = list(table) if args.variants == "all" else args.variants.split(",")
-        unknown = [n for n in chosen if n not in table]
-        if unknown:
-            raise UserError(f"--variants: unknown {', '.join(unknown)} (expected some of {', '.join(table)})")
         for name in chosen:
             load_run_config(args.config, [*data, *table[name]])  # a bad variant fails before any training
-        if args.epochs is not None and args.epochs < 1:
-            raise UserError(f"--epochs: expected a positive integer, got {args.epochs}")
         epochs = args.epochs or max(1, round(base.train.epochs * args.budget))
         rows: dict[str, dict] = {}
         started = time.perf_counter()

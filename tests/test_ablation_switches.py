@@ -85,3 +85,13 @@ def test_speed_only_times_the_variants_against_ego3rt_without_training(tmp_path:
 
     bad = argparse.Namespace(config="tiny", overrides=[], variants="nope", out=tmp_path / "bad")
     assert bench_ablations._speed_table(bad) == 2 and not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("argv", [["--variants", "nope"], ["--epochs", "0"]])
+def test_bad_arguments_fail_before_the_world_is_generated(tmp_path: Path, monkeypatch, capsys, argv: list[str]) -> None:
+    import bench_ablations
+
+    monkeypatch.setattr(sys, "argv", ["bench_ablations.py", *argv, "--out", str(tmp_path / "out")])
+    assert bench_ablations.main() == 2
+    assert capsys.readouterr().err.startswith("error: --")
+    assert not (tmp_path / "out").exists()
