@@ -49,6 +49,19 @@ def prepare_world(out: Path, synth_cfg: Any, preset: str, fresh: bool) -> Any:
     return world
 
 
+def precision_line(cfg: Any) -> str:
+    """What the training computes in, and why when a CPU falls back to fp32 (it then takes about 3x as long)."""
+    from ego3rt.precision import autocast_dtype, bf16_supported, describe
+    from ego3rt.train.distributed import pick_device
+
+    device = pick_device(cfg.train.device, 0)
+    dtype = autocast_dtype(cfg.train.precision, device)
+    line = f"precision: {describe(dtype)} on {device.type}"
+    if dtype is None and cfg.train.precision == "auto" and device.type == "cpu":
+        line += f" (fast bf16 needs {bf16_supported(device)[1]}: training takes about 3x as long)"
+    return line
+
+
 def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, world_overrides: list[str],
              fresh: bool = False) -> Path:
     """Run the whole main job into ``out``; returns the path of ``report.md``."""
@@ -84,6 +97,7 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
         _say(f"--fresh: removing the previous training run {train_dir}")
         shutil.rmtree(train_dir)
     resume = bool(holds_a_run(train_dir))  # a finished run resumes to its end at once
+    _say(precision_line(cfg))
     _say(f"training the {preset} preset in {train_dir}" + (" (resuming)" if resume else ""))
     start = time.perf_counter()
     checkpoint = train(cfg, train_dir, resume=resume)

@@ -205,3 +205,41 @@ def test_local_maximum_keeps_one_peak_per_blob_on_a_coarse_grid():
     assert len(decode_detections(det, grid, DecodeConfig(local_maximum=False))[0].scores) > 2
     peaks = decode_detections(det, grid, DecodeConfig(local_maximum=True))[0]
     assert len(peaks.scores) == 2 and peaks.scores.tolist() == pytest.approx([1.0, 1.0], abs=1e-5)
+
+
+def test_local_maximum_applies_only_to_the_named_task_groups():
+    """local_maximum = ("car",): the car group keeps one box per learnt Gaussian, the barrier+cone group
+    (cones in neighbouring cells) keeps every cell of its blob above the score threshold."""
+    from ego3rt.train.loss_config import LossConfig
+    from ego3rt.train.targets import build_targets
+
+    grid = BevGrid.square(48.0, 3.0)
+    car = [10.0, 5.0, 0.8, 4.5, 2.0, 1.6, 0.3, 1.0, 0.0]
+    cone = [-20.0, 13.0, 0.3, 0.4, 0.4, 1.0, 0.0, 0.0, 0.0]
+    targets = build_targets([torch.tensor([car, cone])], [torch.tensor([CLASS_INDEX["car"], CLASS_INDEX["traffic_cone"]])],
+                            grid, LossConfig())
+    det = []
+    for target in targets:
+        head = {k: torch.zeros(1, c, *grid.shape) for k, c in box_coder.HEAD_CHANNELS.items()}
+        head["heatmap"] = torch.logit(target.heatmap.clamp(1e-6, 1 - 1e-6))  # a perfectly learnt Gaussian
+        det.append(head)
+    cone_group = TASK_GROUPS.index(("barrier", "traffic_cone"))
+    every = decode_detections(det, grid, DecodeConfig(local_maximum=False))[0]
+    named = decode_detections(det, grid, DecodeConfig(local_maximum=("car",)))[0]
+    both = decode_detections(det, grid, DecodeConfig(local_maximum=("car", "barrier+traffic_cone")))[0]
+    cars, cones = CLASS_INDEX["car"], CLASS_INDEX["traffic_cone"]
+    assert (every.labels == cars).sum() > 1 and (every.labels == cones).sum() > 1
+    assert (named.labels == cars).sum() == 1 and (named.labels == cones).sum() == (every.labels == cones).sum()
+    assert (both.labels == cars).sum() == 1 and (both.labels == cones).sum() == 1
+    assert DecodeConfig(local_maximum=("car",)).peaks_only(TASK_GROUPS[cone_group]) is False
+    assert DecodeConfig(local_maximum=()).peaks_only(("car",)) is False
+
+
+def test_an_unknown_task_group_for_local_maximum_is_refused_with_the_closest_name():
+    from ego3rt.config import load_run_config
+    from ego3rt.errors import UserError
+
+    with pytest.raises(UserError, match=r"eval.decode.local_maximum.*'cars'.*did you mean 'car'"):
+        load_run_config("tiny", ["eval.decode.local_maximum=[cars]"])
+    with pytest.raises(UserError, match=r"eval.decode.local_maximum"):
+        load_run_config("tiny", ["eval.decode.local_maximum=3"])

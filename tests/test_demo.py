@@ -34,3 +34,16 @@ def test_demo_rejects_a_bad_override(tmp_path: Path, capsys) -> None:
     assert main(["demo", "--out", str(tmp_path / "d"), "--world", "tiny", "--set", "train.epocs=2"]) == 2
     assert "did you mean 'train.epochs'" in capsys.readouterr().err
     assert not (tmp_path / "d" / "world").exists()  # nothing generated before the config is known to be good
+
+
+def test_demo_says_when_a_cpu_without_bf16_falls_back_to_fp32(monkeypatch) -> None:
+    from ego3rt import precision
+    from ego3rt.config import load_run_config
+    from ego3rt.demo import precision_line
+
+    cfg = load_run_config("tiny", ["train.device=cpu"])
+    monkeypatch.setattr(precision, "cpu_bf16_features", lambda: ())
+    assert precision_line(cfg).startswith("precision: fp32 on cpu (fast bf16 needs a CPU with AMX-BF16 or AVX512-BF16")
+    monkeypatch.setattr(precision, "cpu_bf16_features", lambda: ("AMX-BF16",))
+    assert precision_line(cfg) == "precision: bf16 on cpu"
+    assert precision_line(load_run_config("tiny", ["train.device=cpu", "train.precision=fp32"])) == "precision: fp32 on cpu"

@@ -44,6 +44,14 @@ train:
   eval_every: 8
   log_every: 5
 
-# 1.5 m cells: objects in neighbouring cells would suppress each other's peaks under the 3x3 local maximum.
+# 1.5 m cells. A learned car peak spreads over its neighbour cells (1.5 m away, diagonals 2.1 m), which
+# the authors' car radius (2.0 squared metres = 1.4 m, tuned for 0.6 m cells) does not reach: circle
+# NMS in metres, the car's radius 2.2 m (parked cars stand 2.7 m apart), the others the square roots of
+# the authors' values (the same suppression). The 3x3 local maximum only for trucks and construction
+# vehicles: cones in a row, barriers end to end, pedestrians in groups, cycles in racks and cars in
+# neighbouring slots stand in neighbouring cells and would lose their peaks (tests/test_decode_ceiling.py).
 eval:
-  decode: {local_maximum: false}
+  decode:
+    nms_distance: metres
+    nms_radii: [[2.2], [1.58, 2.35], [1.22, 2.24], [0.84], [1.22, 0.89], [1.1, 0.89]]
+    local_maximum: [truck+construction_vehicle]

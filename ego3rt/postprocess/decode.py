@@ -1,7 +1,7 @@
 """Decode CenterPoint head outputs into boxes: top-k, score threshold, per-class circle NMS.
 
 Per task group (the authors' test configuration): sigmoid heatmaps (optionally only their 3x3
-local maxima, ``local_maximum``), the top ``max_candidates``
+local maxima, ``local_maximum``: for every group or for the groups it names), the top ``max_candidates``
 (class, cell) pairs of the group, boxes decoded from the regression maps at those cells
 (:func:`ego3rt.postprocess.box_coder.decode`), scores > ``score_threshold``, then for every class
 of the group a greedy circle NMS with that class's radius and at most ``max_per_class``
@@ -76,7 +76,7 @@ def decode_detections(det: list[dict[str, Tensor]], grid: BevGrid, cfg: DecodeCo
     per_sample: list[list[Detections]] = [[] for _ in range(det[0]["heatmap"].shape[0])]
     for group, radii, head in zip(TASK_GROUPS, cfg.nms_radii, det):
         heat = head["heatmap"].float().sigmoid()  # b c h w
-        if cfg.local_maximum:
+        if cfg.peaks_only(group):
             heat = heat * (heat == F.max_pool2d(heat, 3, stride=1, padding=1))
         b, c = heat.shape[:2]
         if heat.shape[2:] != (h, w):

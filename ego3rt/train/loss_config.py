@@ -6,10 +6,16 @@ where we differ it is said at the field.
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass
 from typing import Literal
 
 from ego3rt.classes import MAP_CLASSES, NMS_RADII, TASK_GROUPS
+
+
+def group_name(group: tuple[str, ...]) -> str:
+    """Name of a task group in configs and logs, e.g. 'truck+construction_vehicle'."""
+    return "+".join(group)
 
 
 @dataclass(frozen=True)
@@ -62,8 +68,11 @@ class DecodeConfig:
     # peak of a large Gaussian (buses, trailers) survive the circle NMS as false positives ranked
     # above other objects: the decoded oracle of a synthetic split (tests/test_decode_ceiling.py)
     # reaches mAP 0.991 at 0.6 m without it, 1.000 with it. On a grid coarser than ~1 m, peaks of
-    # objects in neighbouring cells suppress each other: keep it off there.
-    local_maximum: bool = True
+    # objects in neighbouring cells suppress each other (cones in a row, barriers end to end), while
+    # a learned peak of a car spreads over its neighbour cells, which the authors' NMS radii (tuned
+    # for 0.6 m cells) do not reach: there, name the task groups that get it, e.g. [car, pedestrian].
+    # true: every task group; false: none; a list of task-group names ("car", "motorcycle+bicycle").
+    local_maximum: bool | tuple[str, ...] = True
     max_per_sample: int = 500  # the nuScenes submission limit
     moving_speed: float = 0.2  # m/s; above it the default attribute is "moving" / "with rider"
 
@@ -74,6 +83,20 @@ class DecodeConfig:
             raise ValueError(f"DecodeConfig.nms_radii: expected one radius per class of each task group {TASK_GROUPS}")
         if self.max_candidates < 1 or self.max_per_class < 1 or self.max_per_sample < 1:
             raise ValueError(f"DecodeConfig: expected positive max_candidates, max_per_class, max_per_sample, got {self}")
+        if not isinstance(self.local_maximum, bool):
+            names = [group_name(g) for g in TASK_GROUPS]
+            for name in self.local_maximum:
+                if name not in names:
+                    close = difflib.get_close_matches(name, names, n=1, cutoff=0.5)
+                    hint = f"; did you mean {close[0]!r}?" if close else ""
+                    raise ValueError(f"local_maximum: expected true, false or a list of task groups of "
+                                     f"{', '.join(names)}, got {name!r}{hint}")
+
+    def peaks_only(self, group: tuple[str, ...]) -> bool:
+        """Whether task group ``group`` (a tuple of class names) decodes only its 3x3 local maxima."""
+        if isinstance(self.local_maximum, bool):
+            return self.local_maximum
+        return group_name(group) in self.local_maximum
 
 
 @dataclass(frozen=True)

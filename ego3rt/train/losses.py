@@ -23,15 +23,10 @@ from torch import Tensor
 
 from ego3rt.classes import MAP_CLASSES, TASK_GROUPS
 from ego3rt.postprocess import box_coder
-from ego3rt.train.loss_config import LossConfig
+from ego3rt.train.loss_config import LossConfig, group_name
 from ego3rt.train.targets import TaskTargets
 
 CLAMP = 1e-4
-
-
-def group_name(group: tuple[str, ...]) -> str:
-    """Logging name of a task group, e.g. 'truck+construction_vehicle'."""
-    return "+".join(group)
 
 
 def gaussian_focal_loss(logits: Tensor, target: Tensor, alpha: float = 2.0, gamma: float = 4.0) -> Tensor:
