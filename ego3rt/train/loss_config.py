@@ -70,7 +70,7 @@ class DecodeConfig:
     # reaches mAP 0.991 at 0.6 m without it, 1.000 with it. On a grid coarser than ~1 m, peaks of
     # objects in neighbouring cells suppress each other (cones in a row, barriers end to end), while
     # a learned peak of a car spreads over its neighbour cells, which the authors' NMS radii (tuned
-    # for 0.6 m cells) do not reach: there, name the task groups that get it, e.g. [car, pedestrian].
+    # for 0.6 m cells) do not reach: there, name the task groups that get it (the tiny preset: the truck group).
     # true: every task group; false: none; a list of task-group names ("car", "motorcycle+bicycle").
     local_maximum: bool | tuple[str, ...] = True
     max_per_sample: int = 500  # the nuScenes submission limit
