@@ -19,6 +19,8 @@ from ego3rt.errors import UserError
 from ego3rt.eval.detection import evaluate_detection
 from ego3rt.eval.devkit import open_nuscenes, split_sample_tokens
 from ego3rt.eval.overlap import SampleCameras, cameras_seeing
+from ego3rt.eval.ranges import across_line_of_sight
+from ego3rt.eval.report import format_metrics
 from ego3rt.eval.results import ResultsWriter
 from ego3rt.geometry.boxes import boxes_from_nuscenes
 from ego3rt.geometry.nuscenes_poses import global_from_bev
@@ -102,6 +104,50 @@ def test_perfect_predictions_score_one(tiny_world, all_root, tmp_path) -> None:
             present = name in part["classes_with_gt"]
             assert row["AP"] == pytest.approx(1.0 if present else 0.0)
             assert row["ATE"] == pytest.approx(0.0 if present else 1.0, abs=1e-6)
+    bands = metrics["ranges"]["bands"]
+    assert sum(band["num_gt"] for band in bands.values()) == metrics["num_gt"]  # the devkit keeps boxes within 50 m
+    assert all(band["num_pred"] == band["num_gt"] for band in bands.values())
+    for band in bands.values():
+        assert band["mAP"] == pytest.approx(1.0) and all(ap in (None, pytest.approx(1.0)) for ap in band["AP"].values())
+    assert any(ap is None for band in bands.values() for ap in band["AP"].values())  # cones and barriers stop at 30 m
+    for sight in metrics["ranges"]["line_of_sight"].values():
+        assert sight == {"AP_2m": pytest.approx(1.0), "AP_2m_across": pytest.approx(1.0)}
+    assert "at 2 m across the line of sight" in format_metrics({"detection": metrics})
+
+
+def test_boxes_at_the_wrong_range_in_the_right_direction_match_only_across(tiny_world, all_root, tmp_path) -> None:
+    nusc = open_nuscenes(all_root, tiny_world.version)
+
+    from nuscenes.eval.common.config import config_factory
+
+    class_range = config_factory("detection_cvpr_2019").class_range
+    limit = torch.tensor([class_range[name] for name in sorted(CLASS_INDEX, key=CLASS_INDEX.get)], dtype=torch.float64)
+
+    def pull_in(pred):  # every centre 3 m nearer along its own ray from the ego (the BEV origin), not past it
+        boxes = pred["boxes"].clone()  # (further out, the devkit's class ranges would drop boxes)
+        r = boxes[:, :2].norm(dim=1, keepdim=True)
+        boxes[:, :2] *= (1.0 - 3.0 / r).clamp(min=0.25)
+        keep = r[:, 0] < limit[pred["labels"]]  # objects the devkit drops as too far must not come into range
+        return {**{k: v[keep] for k, v in pred.items() if k != "global_from_bev"}, "boxes": boxes[keep],
+                "global_from_bev": pred["global_from_bev"]}
+
+    results = _write(nusc, ALL, tmp_path / "results.json", pull_in)
+    metrics = evaluate_detection(all_root, tiny_world.version, ALL, results, tmp_path / "eval", nusc=nusc)
+    sight = metrics["ranges"]["line_of_sight"]
+    assert all(row["AP_2m_across"] == pytest.approx(1.0) for row in sight.values())
+    assert sum(row["AP_2m"] for row in sight.values()) / len(sight) < 0.2  # 3 m off: only a neighbour can match
+
+
+def test_distance_across_the_line_of_sight() -> None:
+    class Box:
+        def __init__(self, x, y):
+            self.ego_translation = (x, y, 0.0)
+
+    gt = Box(10.0, 0.0)
+    assert across_line_of_sight(gt, Box(40.0, 1.0)) == pytest.approx(1.0)  # any range along the ray
+    assert across_line_of_sight(gt, Box(5.0, -2.0)) == pytest.approx(2.0)
+    assert across_line_of_sight(gt, Box(-10.0, 0.0)) == float("inf")  # behind the ego
+    assert across_line_of_sight(Box(3.0, 4.0), Box(0.0, 5.0)) == pytest.approx(3.0)  # |(3,4) x (0,5)| / 5
 
 
 def test_noisy_predictions_score_lower(tiny_world, all_root, tmp_path) -> None:

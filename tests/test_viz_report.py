@@ -20,7 +20,10 @@ METRICS = {
     "checkpoint": "runs/demo/checkpoints/last.pt",
     "detection": {"mAP": 0.3125, "NDS": 0.4, "mATE": 0.5, "mASE": 0.25, "mAOE": None, "mAVE": 1.0, "mAAE": 0.1,
                   "num_samples": 8, "per_class": {"car": {"AP": 0.7, "ATE": 0.3, "ASE": 0.1, "AOE": 0.2, "AVE": 1.0, "AAE": 0.0}},
-                  "regions": {"overlap": {"mAP": 0.2, "NDS": 0.3, "num_gt": 5}}},
+                  "regions": {"overlap": {"mAP": 0.2, "NDS": 0.3, "num_gt": 5}},
+                  "ranges": {"bands": {"0-20m": {"num_gt": 3, "num_pred": 4, "mAP": 0.9, "AP": {"car": 0.9}},
+                                       "30-50m": {"num_gt": 0, "num_pred": 1, "mAP": None, "AP": {"car": None}}},
+                             "line_of_sight": {"car": {"AP_2m": 0.125, "AP_2m_across": 0.625}}}},
     "segmentation": {"threshold": 0.5, "num_samples": 8, "iou": {"drivable_area": 0.8125, "divider": 0.25}, "mIoU": 0.53125},
     "timing": {"fps": 12.5, "memory": {"peak_gb": 1.5}},
 }
@@ -40,6 +43,9 @@ def test_tables_carry_every_metric() -> None:
     assert header[1:3] == ["mAP", "NDS"] and rows[0][:3] == ["all", "0.3125", "0.4000"] and rows[0][5] == "-"
     assert rows[1][0] == "overlap (5 gt)"
     assert tables["Detection per class"][1][0][:2] == ["car", "0.7000"]
+    header, rows = tables["Detection AP by distance from the ego, and at 2 m across the line of sight"]
+    assert header == ["class", "AP 0-20m", "AP 30-50m", "AP@2m", "AP@2m across"]
+    assert rows == [["car", "0.9000", "-", "0.1250", "0.6250"], ["mAP (classes present)", "0.9000", "-", "", ""]]
     assert tables["Map segmentation IoU at threshold 0.5"][1][-1] == ["mean", "0.5312"]
     assert ["memory.peak_gb", "1.5000"] in tables["timing"][1]
 

@@ -12,6 +12,7 @@ from typing import Any
 from ego3rt.errors import UserError
 from ego3rt.eval.devkit import open_nuscenes, split_sample_tokens
 from ego3rt.eval.overlap import REGIONS, SampleCameras, split_by_region
+from ego3rt.eval.ranges import range_breakdown
 from ego3rt.eval.results import finite_json, write_json
 from ego3rt.eval.validate import load_results, validate_results
 
@@ -33,7 +34,9 @@ def evaluate_detection(
     returns {"mAP", "NDS", "mATE", "mASE", "mAOE", "mAVE", "mAAE", "per_class": {class: {"AP",
     "ATE", ...}}, "num_samples", "num_gt", "num_pred", and (if ``breakdown``) "regions":
     {"non_overlap": {...same keys..., "classes_with_gt"}, "overlap": {...}}} (the devkit scores a class
-    without ground truth in a region AP 0 / error 1, as it does for the whole split); NaN (no such error for a class) is None.
+    without ground truth in a region AP 0 / error 1, as it does for the whole split) and "ranges" (AP by
+    distance from the ego and across the line of sight: :func:`ego3rt.eval.ranges.range_breakdown`);
+    NaN (no such error for a class) is None.
     Also writes the devkit's own summary to ``out_dir/metrics_summary.json``.
     UserError for an unknown split, a malformed results file or a split without annotations.
     A results file with no boxes at all scores mAP 0 / NDS 0 (the devkit itself would crash on it).
@@ -71,6 +74,7 @@ def evaluate_detection(
                     "num_pred": len(pred_parts[region].all),
                     "classes_with_gt": sorted({b.detection_name for b in gt_parts[region].all}),
                 }
+            result["ranges"] = range_breakdown(evaluator.gt_boxes, evaluator.pred_boxes, cfg)
     return finite_json(result)
 
 

@@ -34,6 +34,8 @@ def format_metrics(metrics: dict[str, Any]) -> str:
         lines.append(f"{'class':<22}" + "".join(f"{k:>7}" for k in _PER_CLASS))
         for name, row in det.get("per_class", {}).items():
             lines.append(f"{name:<22}" + "".join(" " + _fmt(row.get(k)) for k in _PER_CLASS))
+        if det.get("ranges"):
+            lines += ["", *format_ranges(det["ranges"])]
     seg = metrics.get("segmentation")
     if seg:
         if lines:
@@ -48,6 +50,22 @@ def format_metrics(metrics: dict[str, Any]) -> str:
         lines.append(f"{'mean':<22} {_fmt(seg.get('mIoU'))}")
         lines.append("(the sweep picks each class's threshold on this split itself: an optimistic bound, not a result)")
     return "\n".join(lines)
+
+
+def format_ranges(ranges: dict[str, Any]) -> list[str]:
+    """The table of :func:`ego3rt.eval.ranges.range_breakdown`: per class, AP in each distance band, AP at
+    2 m and AP at 2 m across the line of sight."""
+    bands = ranges["bands"]
+    header = [*bands, "AP@2m", "across"]
+    lines = ["AP by distance from the ego (each band scores its own boxes) and at 2 m across the line of sight",
+             f"{'class':<22}" + "".join(f"{k:>8}" for k in header)]
+    for name, sight in ranges["line_of_sight"].items():
+        cells = [bands[b]["AP"].get(name) for b in bands] + [sight["AP_2m"], sight["AP_2m_across"]]
+        lines.append(f"{name:<22}" + "".join("  " + _fmt(v) for v in cells))
+    lines.append(f"{'mAP (classes present)':<22}" + "".join("  " + _fmt(bands[b]["mAP"]) for b in bands))
+    lines.append("(across: a box matches within 2 m of the ray from the ego to the object, at any range; "
+                 "far above AP@2m means the right direction at the wrong distance)")
+    return lines
 
 
 def write_metrics(metrics: dict[str, Any], out_dir: str | Path) -> Path:

@@ -33,7 +33,7 @@ def _cell(value: Any) -> str:
 
 
 def metric_tables(metrics: dict[str, Any]) -> list[Table]:
-    """The report's tables: run facts, detection summary (+ regions), per class, map segmentation."""
+    """The report's tables: run facts, detection summary (+ regions), per class, by distance, map segmentation."""
     tables: list[Table] = []
     facts = [[key, _cell(value)] for key, value in metrics.items() if not isinstance(value, (dict, list))]
     if facts:
@@ -49,6 +49,15 @@ def metric_tables(metrics: dict[str, Any]) -> list[Table]:
         if per_class:
             tables.append(("Detection per class", ["class", *_PER_CLASS],
                            [[name, *(_cell(row.get(k)) for k in _PER_CLASS)] for name, row in per_class.items()]))
+        ranges = det.get("ranges")
+        if ranges:
+            bands = ranges["bands"]
+            rows = [[name, *(_cell(bands[b]["AP"].get(name)) for b in bands), _cell(sight["AP_2m"]), _cell(sight["AP_2m_across"])]
+                    for name, sight in ranges["line_of_sight"].items()]
+            rows.append(["mAP (classes present)", *(_cell(bands[b]["mAP"]) for b in bands), "", ""])
+            tables.append(("Detection AP by distance from the ego, and at 2 m across the line of sight "
+                           "(far above AP@2m: the right direction at the wrong distance)",
+                           ["class", *(f"AP {b}" for b in bands), "AP@2m", "AP@2m across"], rows))
     seg = metrics.get("segmentation")
     if seg:
         rows = [[name, _cell(iou)] for name, iou in seg.get("iou", {}).items()]
