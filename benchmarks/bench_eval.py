@@ -1,7 +1,7 @@
-"""Evaluation time: results writing, validation + DetectionEval, the overlap breakdown, map IoU.
+"""Evaluation time: results writing, validation + DetectionEval, the overlap and distance breakdowns, map IoU.
 
 Reference in the same run: the devkit's DetectionEval on its own (load + filter + evaluate), so
-the table shows what our checks and the breakdown add, as ratios. Map IoU: the meter with the
+the table shows what our checks and the breakdowns add, as ratios. Map IoU: the meter with the
 threshold sweep (one histogram pass) vs a plain single-threshold count.
 
     .venv/bin/python benchmarks/bench_eval.py                      # generates the tiny synthetic world
@@ -109,7 +109,7 @@ def main() -> int:
         ("devkit DetectionEval alone (reference)", devkit_s, 1.0),
         ("results writer (ours, from BEV boxes)", write_s, write_s / devkit_s),
         ("evaluate_detection, no breakdown", ours_s, ours_s / devkit_s),
-        ("evaluate_detection + overlap breakdown", full_s, full_s / devkit_s),
+        ("evaluate_detection + overlap and distance breakdowns", full_s, full_s / devkit_s),
     ]
 
     probs = torch.rand(1, 5, 480, 480, generator=torch.Generator().manual_seed(0))
