@@ -74,7 +74,7 @@ def evaluate_detection(
                     "num_pred": len(pred_parts[region].all),
                     "classes_with_gt": sorted({b.detection_name for b in gt_parts[region].all}),
                 }
-            result["ranges"] = range_breakdown(evaluator.gt_boxes, evaluator.pred_boxes, cfg)
+            result["ranges"] = range_breakdown(evaluator.gt_boxes, evaluator.pred_boxes, cfg, metrics)
     return finite_json(result)
 
 

@@ -65,9 +65,10 @@ def _within(eval_boxes: Any, low: float, high: float) -> Any:
     return part
 
 
-def range_breakdown(gt_boxes: Any, pred_boxes: Any, cfg: Any) -> dict[str, Any]:
+def range_breakdown(gt_boxes: Any, pred_boxes: Any, cfg: Any, metrics: Any) -> dict[str, Any]:
     """gt_boxes, pred_boxes: the devkit's filtered EvalBoxes (``DetectionEval.gt_boxes`` / ``pred_boxes``,
-    with ``ego_translation`` set); cfg: its DetectionConfig.
+    with ``ego_translation`` set); cfg: its DetectionConfig; metrics: the DetectionMetrics it computed
+    from those boxes (``AP_2m`` is read from them, not matched again).
 
     returns {"bands": {"0-20m": {"num_gt", "num_pred", "mAP" (mean over the classes with ground truth
     in the band, None if none), "AP": {class: AP or None}}, "20-30m": ..., "30-50m": ...},
@@ -86,7 +87,7 @@ def range_breakdown(gt_boxes: Any, pred_boxes: Any, cfg: Any) -> dict[str, Any]:
         bands[band_name(low, high)] = {"num_gt": len(gt.all), "num_pred": len(pred.all),
                                        "mAP": sum(scored) / len(scored) if scored else None, "AP": ap}
     present = {b.detection_name for b in gt_boxes.all}
-    sight = {name: {"AP_2m": _ap(gt_boxes, pred_boxes, name, center_distance, 2.0, cfg),
+    sight = {name: {"AP_2m": float(metrics.get_label_ap(name, 2.0)),
                     "AP_2m_across": _ap(gt_boxes, pred_boxes, name, across_line_of_sight, ACROSS_THRESHOLD, cfg)}
              if name in present else {"AP_2m": None, "AP_2m_across": None} for name in classes}
     return {"bands": bands, "line_of_sight": sight}
