@@ -36,7 +36,9 @@ class Sample:
     BEV frame); boxes (M, 9) float32 BEV frame (NaN velocity where the devkit has none);
     labels (M,) long; attributes (M,) long (-1: none); maps (5, Hs, Ws) float32 or None;
     sample_token; global_from_bev (4, 4) float64; camera_names [N], the channel of each camera slot
-    (a missing camera's slot too, see ``NuScenesDataset(allow_missing_cameras=True)``; ``cameras.valid`` says which are real).
+    (a missing camera's slot too, see ``NuScenesDataset(allow_missing_cameras=True)``; ``cameras.valid`` says which are real);
+    points (P, 3) float32 the key frame's lidar points in the BEV frame, and content_hw (N, 2) long each camera's
+    image size before padding (0 for a missing slot), or both None (only loaded for depth supervision).
     """
 
     images: Tensor | None
@@ -49,6 +51,8 @@ class Sample:
     global_from_bev: Tensor
     camera_names: list[str]
     raw: RawImages | None = None
+    points: Tensor | None = None
+    content_hw: Tensor | None = None
 
     def to(self, device: torch.device | str) -> "Sample":
         return _moved(self, device)
@@ -62,7 +66,8 @@ class Batch:
     cameras: CameraRig (B, N), ``valid`` marks the real cameras; boxes / labels / attributes:
     lists of (M_b, 9) / (M_b,) / (M_b,); maps: (B, 5, Hs, Ws) float32 in {0, 1} on cfg.grid.seg,
     indexed [iy, ix], or None; sample_tokens [B]; global_from_bev (B, 4, 4) float64;
-    camera_names [B][N_b] (each sample's slots; the padding cameras added by ``collate`` are not named).
+    camera_names [B][N_b] (each sample's slots; the padding cameras added by ``collate`` are not named);
+    points: list of (P_b, 3) BEV-frame lidar points and content_hw (B, N, 2), or both None (see :class:`Sample`).
     """
 
     images: Tensor | None
@@ -75,6 +80,8 @@ class Batch:
     global_from_bev: Tensor
     camera_names: list[list[str]]
     raw: RawImages | None = None
+    points: list[Tensor] | None = None
+    content_hw: Tensor | None = None
 
     def to(self, device: torch.device | str) -> "Batch":
         """On ``device``, with ``images`` finished there from ``raw`` (uint8 crosses the bus, not float32)."""
@@ -156,6 +163,9 @@ def collate(samples: list[Sample]) -> Batch:
     have_maps = [s.maps is not None for s in samples]
     if any(have_maps) and not all(have_maps):
         raise ValueError("samples: either every sample has map targets or none has")
+    have_points = [s.points is not None for s in samples]
+    if any(have_points) and not all(have_points):
+        raise ValueError("samples: either every sample has lidar points or none has")
     return Batch(
         images=None if all(raw) else _images([s.images for s in samples], n, h, w),
         cameras=cameras,
@@ -167,4 +177,14 @@ def collate(samples: list[Sample]) -> Batch:
         global_from_bev=torch.stack([s.global_from_bev for s in samples]),
         camera_names=[list(s.camera_names) for s in samples],
         raw=_raw([s.raw for s in samples], n, h, w) if all(raw) else None,
+        points=[s.points for s in samples] if all(have_points) else None,
+        content_hw=_content([s.content_hw for s in samples], n) if all(have_points) else None,
     )
+
+
+def _content(sizes: list[Tensor], n: int) -> Tensor:
+    """(B, n, 2) of per-sample (N_b, 2), zero for the padding cameras."""
+    out = torch.zeros(len(sizes), n, 2, dtype=torch.long)
+    for b, size in enumerate(sizes):
+        out[b, : size.shape[0]] = size
+    return out

@@ -16,6 +16,7 @@ from torch.utils.data import Dataset
 from ego3rt.data.batch import Sample
 from ego3rt.data.images import plan_geometry, read_image
 from ego3rt.data.index import Index, load_index
+from ego3rt.data.lidar import sample_points
 from ego3rt.data.raw_images import IDENTITY, RawImages, draw_photometric, image_buffer
 from ego3rt.errors import UserError
 from ego3rt.geometry.camera_rig import CameraRig
@@ -34,6 +35,8 @@ class NuScenesDataset(Dataset):
     raw_images: samples carry :class:`ego3rt.data.raw_images.RawImages` (uint8, photometric
     parameters) and ``images`` None; ``Sample.to`` / ``Batch.to(device)`` finish them on the
     device. Otherwise ``images`` are finished here (the same values).
+    Training samples of a model with a depth head (``model.depth_head.enabled``) also carry the key
+    frame's lidar ``points`` (:mod:`ego3rt.data.lidar`).
     """
 
     def __init__(self, cfg, split: str, train: bool, skip_bad: bool = False, allow_missing_cameras: bool = False,
@@ -53,6 +56,8 @@ class NuScenesDataset(Dataset):
         self.root = Path(cfg.data.dataroot)
         self.index: Index = load_index(cfg, split, self.skip_bad, allow_missing=allow_missing_cameras)
         self.bad_loads = 0
+        model = getattr(cfg, "model", None)
+        self.points = train and model is not None and model.depth_head.enabled
         self.missing_cameras = sorted({c for r in self.index.records for c in r.get("missing", [])},
                                       key=list(cfg.data.cameras).index)
         if self.missing_cameras:
@@ -134,4 +139,6 @@ class NuScenesDataset(Dataset):
             sample_token=record["token"],
             global_from_bev=record["global_from_bev"].clone(),
             camera_names=list(data.cameras) if "slots" in record else [cam["channel"] for cam in record["images"]],
+            points=sample_points(self.root, record["lidar"]) if self.points else None,
+            content_hw=content if self.points else None,
         )

@@ -39,7 +39,7 @@ from ego3rt.data.tables import map_folder, open_map, open_nuscenes, split_scenes
 from ego3rt.errors import UserError
 from ego3rt.interrupts import raise_if_interrupted
 
-INDEX_FORMAT = 2  # 2: per-box visibility levels
+INDEX_FORMAT = 3  # 2: per-box visibility levels; 3: the key frame's lidar file and pose
 
 
 @dataclass

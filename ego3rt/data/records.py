@@ -108,6 +108,22 @@ def image_record(nusc, sample: dict[str, Any], channel: str, lidar_pose: dict[st
     }
 
 
+def lidar_record(nusc, lidar_sd: dict[str, Any], lidar_pose: dict[str, Any]) -> dict[str, Any]:
+    """The key frame's point cloud: file and bev_from_lidar (4, 4) float64, read only for depth supervision
+    (:mod:`ego3rt.data.lidar`). A bad lidar calibration is kept as ``error`` (raised only when the points
+    are needed): a camera-only run does not read it."""
+    calib = nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"])
+    try:
+        _check_rotation(calib, f"calibrated_sensor {calib['token']} ({LIDAR})")
+        pose = bev_from_sensor(calib, lidar_pose, lidar_pose)
+        if not torch.isfinite(pose).all():
+            raise ValueError(f"translation {calib.get('translation')!r} is not finite")
+        return {"filename": lidar_sd["filename"], "bev_from_lidar": pose}
+    except (UserError, KeyError, TypeError, ValueError) as error:
+        message = str(error) if isinstance(error, UserError) else f"calibrated_sensor {calib.get('token')} ({LIDAR}): bad translation or rotation ({error})"
+        return {"filename": lidar_sd["filename"], "bev_from_lidar": None, "error": message}
+
+
 VISIBILITY_RANK = {level: int(token) for token, level in VISIBILITY_LEVELS}  # "v0-40" -> 1 ... "v80-100" -> 4
 
 
@@ -187,6 +203,7 @@ def sample_record(nusc, sample_token: str, cameras: tuple[str, ...], grid: BevGr
         "log_token": log["token"],
         "global_from_bev": pose,
         "images": images,
+        "lidar": lidar_record(nusc, lidar_sd, lidar_pose),
         **slots,
         **box_targets(nusc, sample, rigid_inverse(pose), grid),
     }

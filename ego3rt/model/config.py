@@ -163,6 +163,37 @@ class OftConfig:
 
 
 @dataclass(frozen=True)
+class DepthHeadConfig:
+    """ours (the paper has no depth supervision): an auxiliary per-pixel depth classifier on one image-feature
+    level, trained from the lidar points projected into the cameras (:mod:`ego3rt.train.depth`).
+
+    Training only: it asks the shared image features to say how far each pixel's surface is, so an eye
+    that reads a car's pixels from behind the car (every eye on the ray to it reads the same pixels)
+    can tell that the car stands nearer than itself. Not run at inference. Bins are
+    depth_min + (k + 1/2) depth_step up to depth_max, as the lift-splat baseline's.
+    """
+
+    enabled: bool = False
+    level: int = 0  # image-feature level classified (0 = the finest, stride 8)
+    depth_min: float = 1.0
+    depth_max: float = 61.0
+    depth_step: float = 1.0
+
+    def __post_init__(self) -> None:
+        at_least(0, level=self.level)
+        if not 0 <= self.depth_min < self.depth_max or self.depth_step <= 0:
+            raise ValueError(f"model.depth_head: expected 0 <= depth_min < depth_max and depth_step > 0, got "
+                             f"[{self.depth_min}, {self.depth_max}] step {self.depth_step}")
+        if self.bins < 2:
+            raise ValueError(f"model.depth_head: expected at least 2 depth bins, got {self.bins} "
+                             f"([{self.depth_min}, {self.depth_max}] step {self.depth_step})")
+
+    @property
+    def bins(self) -> int:
+        return int(round((self.depth_max - self.depth_min) / self.depth_step))
+
+
+@dataclass(frozen=True)
 class ModelConfig:
     embed_dim: int = 256
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
@@ -176,6 +207,7 @@ class ModelConfig:
     view_transform: Literal["ego3rt", "lss", "oft"] = "ego3rt"
     lss: LiftSplatConfig = field(default_factory=LiftSplatConfig)
     oft: OftConfig = field(default_factory=OftConfig)
+    depth_head: DepthHeadConfig = field(default_factory=DepthHeadConfig)
     det_head: bool = True  # the training engineer's switches: --set model.seg_head=true etc.
     attr_head: bool = False
     seg_head: bool = False
@@ -188,5 +220,8 @@ class ModelConfig:
         divides("model.decoder.mvaa_heads", self.decoder.mvaa_heads, "model.embed_dim", self.embed_dim)
         if self.eyes.layout == "rect" and self.decoder.polar_attention:
             raise ValueError("model.decoder.polar_attention: needs model.eyes.layout 'polar' (set it false for 'rect')")
+        if self.depth_head.enabled and self.depth_head.level >= len(self.backbone.out_indices):
+            raise ValueError(f"model.depth_head.level: expected a level below {len(self.backbone.out_indices)} "
+                             f"(model.backbone.out_indices {list(self.backbone.out_indices)}), got {self.depth_head.level}")
         if not (self.det_head or self.seg_head):
             raise ValueError("model.heads: expected det_head or seg_head (or both) to be true")

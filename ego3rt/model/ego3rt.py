@@ -11,6 +11,7 @@ from ego3rt.geometry.grid import BevGrid, warp_bev
 from ego3rt.model.bev_encoder import BevEncoder
 from ego3rt.model.config import ModelConfig
 from ego3rt.model.decoder import BackTracingDecoder
+from ego3rt.model.depth_head import DepthHead
 from ego3rt.model.eyes import ImaginaryEyes
 from ego3rt.model.heads import DetectionHead, SegmentationHead
 from ego3rt.model.image_features import ImageFeatures
@@ -23,13 +24,15 @@ from ego3rt.precision import at_least_fp32, full_precision
 @dataclass
 class Ego3RTOutput:
     """polar (B, C, R, S) eye features (None for the lss / oft view transforms); bev (B, C, H, W) on the det grid (after the augmentation warp);
-    det: one dict per task group (see :class:`DetectionHead`) or []; seg (B, 5, Hs, Ws) logits or None.
+    det: one dict per task group (see :class:`DetectionHead`) or []; seg (B, 5, Hs, Ws) logits or None;
+    depth (B, N, D, h_l, w_l) depth-bin logits of the auxiliary depth head, in training mode only, else None.
     All fp32, also when the model runs under bf16 autocast."""
 
     polar: Tensor | None
     bev: Tensor
     det: list[dict[str, Tensor]]
     seg: Tensor | None
+    depth: Tensor | None = None
 
 
 class Ego3RT(nn.Module):
@@ -50,6 +53,7 @@ class Ego3RT(nn.Module):
         self.bev_encoder = BevEncoder(dim, cfg.bev_encoder.num_blocks)
         self.det_head = DetectionHead(dim, cfg.heads.det_channels, cfg.heads.heatmap_bias, cfg.attr_head) if cfg.det_head else None
         self.seg_head = SegmentationHead(dim, seg_grid.shape, cfg.heads.seg_channels) if cfg.seg_head else None
+        self.depth_head = DepthHead(dim, cfg.depth_head.bins) if cfg.depth_head.enabled else None
 
     def forward(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None = None, check: bool = True) -> Ego3RTOutput:
         """images (B, N, 3, H, W) normalised as the backbone expects; cameras for the same (B, N) and (H, W);
@@ -62,6 +66,9 @@ class Ego3RT(nn.Module):
         """
         self._check(images, cameras, bev_from_aug, check)
         features = self.image_features(images, cameras.valid)                   # L x (b n c h_l w_l)
+        depth = None
+        if self.depth_head is not None and self.training:                       # auxiliary, training only
+            depth = self.depth_head(features[self.cfg.depth_head.level])        # b n d h_l w_l
         if self.lift is None:
             polar = self.trace(features, cameras)                               # b c r s
             with full_precision(images.device):
@@ -75,7 +82,7 @@ class Ego3RT(nn.Module):
         det = self.det_head(encoded) if self.det_head is not None else []
         seg = self.seg_head(encoded) if self.seg_head is not None else None
         det = [{name: at_least_fp32(x) for name, x in task.items()} for task in det]  # fp32, whatever autocast did
-        return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=None if seg is None else at_least_fp32(seg))
+        return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=None if seg is None else at_least_fp32(seg), depth=depth)
 
     def trace(self, features: list[Tensor], cameras: CameraRig) -> Tensor:
         """The eyes traced back into the cameras and decoded: image features L x (B, N, C, h_l, w_l)
@@ -109,8 +116,9 @@ class Ego3RT(nn.Module):
         return [p for p in self.parameters() if p.requires_grad and id(p) not in backbone]
 
     def representation_modules(self) -> list[nn.Module]:
-        """Image features, eyes + decoder and BEV encoder: frozen in the segmentation-only second stage."""
-        return [m for m in (self.image_features, self.eyes, self.decoder, self.lift, self.bev_encoder) if m is not None]
+        """Image features (and their depth head), eyes + decoder and BEV encoder: frozen in the segmentation-only second stage."""
+        parts = (self.image_features, self.depth_head, self.eyes, self.decoder, self.lift, self.bev_encoder)
+        return [m for m in parts if m is not None]
 
 
 def build_model(cfg) -> Ego3RT:

@@ -39,6 +39,8 @@ class LossConfig:
     # Thin layers cover a few % of the map; weighting their pixels up moves the probability of
     # an uncertain positive above the 0.5 threshold that the IoU is measured at.
     seg_pos_weights: tuple[float, ...] = (1.0,) * len(MAP_CLASSES)
+    # ours: weight of the auxiliary depth loss (ego3rt.train.depth), used only with model.depth_head
+    depth_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if len(self.code_weights) != 10:

@@ -112,6 +112,13 @@ class Ego3rtLosses:
                 raise UserError(f"data: {cfg.data.dataroot} has no map targets (maps/expansion), but train.mode '{mode}' needs them")
             terms.update(SegmentationLoss(loss_cfg)(out.seg, maps, valid))
             terms.pop("seg.total")
+        if out.depth is not None and mode != "seg_frozen" and loss_cfg.depth_weight > 0:
+            from ego3rt.train.depth import depth_loss, depth_targets
+
+            if batch.points is None:
+                raise ValueError("batch.points: model.depth_head needs the lidar points of the training samples")
+            target = depth_targets(batch.points, batch.cameras, tuple(out.depth.shape[-2:]), batch.content_hw)
+            terms["depth"] = loss_cfg.depth_weight * depth_loss(out.depth, target, cfg.model.depth_head)
         return terms
 
 
