@@ -5,7 +5,8 @@
 
 Per variant (precision and memory layout: ``fp32`` = fp32 NCHW, ``fp32-cl`` = fp32 channels_last,
 ``bf16-cl`` = bf16 autocast with channels_last, the default where the CPU has AMX / AVX512-BF16),
-in the same run and on the same data:
+in the same run and on the same data (``<variant>+depth``: with the auxiliary depth head and its
+lidar targets, ``model.depth_head.enabled=true``; its loss curve includes the depth term):
   loop       ``ego3rt.train.loop.train`` with an iteration budget (loader, augmentation, targets,
              losses, AdamW, schedule, logging, one checkpoint at the end), samples/s from log.jsonl
              over the steps after ``--skip``;
@@ -109,6 +110,16 @@ def _in_child(function, *args) -> dict[str, float]:
 
 
 VARIANTS = {"fp32": ("fp32", False), "fp32-cl": ("fp32", True), "bf16-cl": ("bf16", True), "bf16": ("bf16", False)}
+# "<variant>+<suffix>": the variant with these settings too, e.g. "bf16-cl+depth"
+SUFFIXES = {"depth": ["model.depth_head.enabled=true"]}
+
+
+def _variant(name: str) -> tuple[str, bool, list[str]] | None:
+    """precision, channels_last and the extra overrides of a variant name, or None if unknown."""
+    base, *suffixes = name.split("+")
+    if base not in VARIANTS or any(s not in SUFFIXES for s in suffixes):
+        return None
+    return (*VARIANTS[base], [item for s in suffixes for item in SUFFIXES[s]])
 
 
 def _curve(cfg, run_dir: str) -> dict[str, list[float]]:
@@ -140,15 +151,17 @@ def main() -> int:
     parser.add_argument("--world", default="demo", help="synthetic-world preset when --data is not given")
     parser.add_argument("--steps", type=int, default=8, help="measured steps")
     parser.add_argument("--skip", type=int, default=2, help="warm-up steps left out of the timing")
-    parser.add_argument("--variants", default="fp32,fp32-cl,bf16-cl", help=f"comma-separated, of {', '.join(VARIANTS)}")
+    parser.add_argument("--variants", default="fp32,fp32-cl,bf16-cl",
+                        help=f"comma-separated, of {', '.join(VARIANTS)}, each optionally +{' +'.join(SUFFIXES)}")
     parser.add_argument("--curve-steps", type=int, default=0, help="also train this many steps per variant and compare losses")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", default="runs/bench/train.json")
     args = parser.parse_args()
     variants = [v for v in args.variants.split(",") if v]
-    unknown = [v for v in variants if v not in VARIANTS]
+    unknown = [v for v in variants if _variant(v) is None]
     if unknown or not variants:
-        print(f"error: --variants: expected names among {', '.join(VARIANTS)}, got {args.variants!r}", file=sys.stderr)
+        print(f"error: --variants: expected names among {', '.join(VARIANTS)} (each optionally +{' +'.join(SUFFIXES)}), "
+              f"got {args.variants!r}", file=sys.stderr)
         return 2
     torch.manual_seed(0)
 
@@ -169,8 +182,8 @@ def main() -> int:
             version = [f"data.version={world.version}", f"data.train_split={synth.train_split}", f"data.val_split={synth.val_split}"]
         base = [f"data.dataroot={data}", *version, "train.eval_every=0", "train.progress=false", "train.log_every=1"]
         for name in variants:
-            precision, channels_last = VARIANTS[name]
-            variant = [*base, *args.overrides, f"train.precision={precision}", f"train.channels_last={str(channels_last).lower()}"]
+            precision, channels_last, extra = _variant(name)
+            variant = [*base, *args.overrides, *extra, f"train.precision={precision}", f"train.channels_last={str(channels_last).lower()}"]
             cfg = load_run_config(args.config, [*variant, f"train.max_steps={args.skip + args.steps}"])
             first = _in_child(_reference, cfg, args.steps, args.skip)
             loop = _in_child(_loop, cfg, str(Path(tmp) / f"run-{name}"), args.skip)
@@ -194,10 +207,10 @@ def main() -> int:
     result = {"config": args.config, "device": str(device), "threads": threads, "batch_size": cfg.train.batch_size,
               "cpu_bf16_features": list(cpu_bf16_features()), "steps": args.steps, "rows": rows,
               "memory_kind": "cuda max_memory_allocated" if device.type == "cuda" else "process peak RSS"}
-    print(f"{'variant':<10}{'loop samples/s':>16}{'x ' + baseline['variant']:>10}{'fwd+bwd samples/s':>19}"
+    print(f"{'variant':<16}{'loop samples/s':>16}{'x ' + baseline['variant']:>10}{'fwd+bwd samples/s':>19}"
           f"{'x ' + baseline['variant']:>10}{'loop/ref':>10}{'peak MiB':>10}{'x mem':>8}")
     for row in rows:
-        print(f"{row['variant']:<10}{row['loop_samples_per_s']:>16.3f}{row['loop_speedup']:>10.2f}{row['reference_samples_per_s']:>19.3f}"
+        print(f"{row['variant']:<16}{row['loop_samples_per_s']:>16.3f}{row['loop_speedup']:>10.2f}{row['reference_samples_per_s']:>19.3f}"
               f"{row['reference_speedup']:>10.2f}{row['loop_over_reference']:>10.2f}{row['peak_memory_mib']:>10.0f}{row['memory_ratio']:>8.2f}")
     print(f"device {device}, {threads} threads, CPU bf16 units: {', '.join(cpu_bf16_features()) or 'none'}, "
           f"batch {cfg.train.batch_size}, {args.steps} steps after {args.skip}; memory: {result['memory_kind']}")

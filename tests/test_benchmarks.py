@@ -34,12 +34,14 @@ def test_bench_mvaa_compares_three_implementations_with_the_same_output(tmp_path
 @pytest.mark.slow
 def test_bench_train_runs_the_loop_with_workers(tmp_path: Path) -> None:
     out = tmp_path / "train.json"
-    printed = run("bench_train.py", "--world", "tiny", "--steps", "2", "--skip", "1", "--variants", "fp32,bf16-cl",
+    printed = run("bench_train.py", "--world", "tiny", "--steps", "2", "--skip", "1", "--variants", "fp32,bf16-cl+depth",
                   "--curve-steps", "6", "--out", str(out))
     result = json.loads(out.read_text())
-    assert [row["variant"] for row in result["rows"]] == ["fp32", "bf16-cl"]
+    assert [row["variant"] for row in result["rows"]] == ["fp32", "bf16-cl+depth"]
     assert all(row["loop_samples_per_s"] > 0 and row["reference_samples_per_s"] > 0 for row in result["rows"])
-    assert len(result["curves"]["bf16-cl"]["loss"]) == 6 and "standard errors apart" in printed
+    assert len(result["curves"]["bf16-cl+depth"]["loss"]) == 6 and "standard errors apart" in printed
+    bad = subprocess.run([sys.executable, str(BENCHMARKS / "bench_train.py"), "--variants", "fp32+nope"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: --variants:")
 
 
 @pytest.mark.slow

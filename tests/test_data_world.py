@@ -114,6 +114,15 @@ def write_map(root: Path) -> None:
     (root / "maps" / "expansion" / f"{LOCATION}.json").write_text(json.dumps(data))
 
 
+def write_lidar(path: Path, seed: int) -> None:
+    """A nuScenes .pcd.bin (x, y, z, intensity, ring float32) of ground returns around the sensor (lidar frame)."""
+    g = np.random.default_rng(seed)
+    xy = g.uniform(-30.0, 30.0, size=(3000, 2))
+    rows = np.column_stack([xy, np.full(len(xy), -1.8), g.uniform(0, 100, len(xy)), g.integers(0, 32, len(xy))])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows.astype(np.float32).tofile(path)
+
+
 def write_image(path: Path, intrinsic: torch.Tensor) -> None:
     """Grey image with an anti-aliased white disc centred on the projection of MARKER_CAM (pixel centres at i + 0.5)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -175,6 +184,8 @@ def make_world(root: Path) -> Path:
                     "filename": filename, "prev": "", "next": ""})
                 if camera:
                     write_image(root / filename, torch.tensor(cams[channel].intrinsic, dtype=torch.float64))
+                else:
+                    write_lidar(root / filename, seed=scene * 100 + k)
             for o, (category, xyz, wlh, yaw, attribute, lidar, radar, _) in enumerate(OBJECTS):
                 if o == SINGLE and k > 0:
                     continue

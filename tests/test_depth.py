@@ -116,7 +116,8 @@ def test_points_are_the_devkits_lidar_in_the_ego_frame(tiny_world):
     cloud.translate(np.array(calib["translation"]))
     np.testing.assert_allclose(sample.points.numpy(), cloud.points[:3].T, atol=1e-4)
     assert NuScenesDataset(world_config(tiny_world), "synth_train", train=False)[2].points is None  # training only
-    assert NuScenesDataset(load_run_config("tiny", [f"data.dataroot={tiny_world.dataroot}"]), "synth_train", train=True)[2].points is None
+    plain = load_run_config("tiny", [f"data.dataroot={tiny_world.dataroot}", "model.depth_head.enabled=false"])
+    assert NuScenesDataset(plain, "synth_train", train=True)[2].points is None
 
 
 def soft_target(depth: float, cfg: DepthHeadConfig) -> torch.Tensor:
@@ -176,7 +177,7 @@ def test_training_step_adds_the_depth_term(tiny_world):
     assert 0 < losses(model, batch, cpu, cfg)["depth"] < 1.1 * math.log(cfg.model.depth_head.bins)  # about uniform at init
     unweighted = replace(cfg, train=replace(cfg.train, loss=replace(cfg.train.loss, depth_weight=0.0)))
     assert "depth" not in losses(model, batch, cpu, unweighted)
-    plain = load_run_config("tiny", [f"data.dataroot={tiny_world.dataroot}", f"data.version={tiny_world.version}"])
+    plain = load_run_config("tiny", [f"data.dataroot={tiny_world.dataroot}", f"data.version={tiny_world.version}", "model.depth_head.enabled=false"])
     plain_batch = collate([NuScenesDataset(plain, "synth_train", train=True)[0]])
     assert plain_batch.points is None and "depth" not in losses(build_model(plain).train(), plain_batch, cpu, plain)
 
@@ -211,7 +212,9 @@ def test_training_a_depth_head_on_a_root_without_lidar_files_is_one_clear_error(
     from tests.test_data_world import make_world
     from tests.test_train_real import SMALL
 
-    world = make_world(tmp_path / "handmade")  # tables name LIDAR_TOP files that were never written
+    world = make_world(tmp_path / "handmade")
+    for cloud in (world / "samples" / "LIDAR_TOP").iterdir():  # the tables name LIDAR_TOP files that are not there
+        cloud.unlink()
     out = tmp_path / "run"
     args = ["train", "--config", "tiny", "--data", str(world), "--out", str(out),
             *sum((["--set", item] for item in [*SMALL, *DEPTH, "train.max_steps=1", "train.eval_every=0", "train.workers=1"]), [])]
@@ -225,7 +228,7 @@ def test_predictions_do_not_change_with_the_depth_head():
     """The head is auxiliary: a model with one predicts what the same weights predict without it."""
     images, cameras = two_samples()
     with_head = build_model(load_run_config("tiny", [*DEPTH, "data.resize_hw=[64, 96]"])).eval()
-    without = build_model(load_run_config("tiny", ["data.resize_hw=[64, 96]"])).eval()
+    without = build_model(load_run_config("tiny", ["data.resize_hw=[64, 96]", "model.depth_head.enabled=false"])).eval()
     state = {k: v for k, v in with_head.state_dict().items() if not k.startswith("depth_head.")}
     without.load_state_dict(state)
     a, b = with_head(images, cameras), without(images, cameras)

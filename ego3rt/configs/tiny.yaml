@@ -23,6 +23,10 @@ model:
   det_head: true
   attr_head: false
   seg_head: true
+  # ours, not the paper's: an auxiliary depth classifier on the stride-8 image features, trained from the
+  # lidar key frames (training only; README "Depth supervision"). The demo's 15 epochs, one seed, fp32:
+  # mAP / NDS 0.211 / 0.317 -> 0.227 / 0.321 on synth_val, 0.240 / 0.329 -> 0.269 / 0.351 on a second world.
+  depth_head: {enabled: true}
 
 # The synthetic world's images are used at their own size (352x198 -> squeezed 330x198 -> padded 352x224).
 data:
