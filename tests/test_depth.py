@@ -3,6 +3,7 @@ devkit's own projection, the soft-binned loss, gradients, training only, bad inp
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from dataclasses import replace
@@ -267,3 +268,35 @@ def test_a_bad_lidar_calibration_stops_depth_supervision_only(calib, message, tm
     good = lidar_record(_Tables({"token": "cs-lidar", "rotation": [1.0, 0.0, 0.0, 0.0], "translation": [0.9, 0.0, 1.8]}),
                         {"filename": "f.pcd.bin", "calibrated_sensor_token": "cs-lidar"}, pose)
     torch.testing.assert_close(good["bev_from_lidar"][:3, 3], torch.tensor([0.9, 0.0, 1.8], dtype=torch.float64))
+
+
+def test_band_errors_by_target_depth():
+    from ego3rt.eval.depth import band_errors
+
+    target = torch.tensor([5.0, 5.0, 15.0, 45.0, 45.0, 45.0])
+    expected = torch.tensor([5.5, 4.0, 15.0, 40.0, 44.0, 47.0])
+    rows = {r["band"]: r for r in band_errors(expected, target)}
+    assert list(rows) == ["1-10 m", "10-20 m", "40-50 m"]  # bands without cells are left out
+    assert rows["1-10 m"]["cells"] == 2 and rows["1-10 m"]["within_2m"] == 1.0
+    assert rows["40-50 m"]["median_abs_error_m"] == 2.0 and rows["40-50 m"]["median_error_m"] == -1.0
+    assert rows["40-50 m"]["within_2m"] == pytest.approx(1 / 3)
+
+
+def test_depth_report_of_a_trained_checkpoint(tiny_world, tmp_path: Path, capsys):
+    from ego3rt.eval.depth import main as depth_main
+    from ego3rt.train.loop import train
+
+    small = ["data.resize_hw=[64, 112]", "train.workers=0", "train.progress=false", "train.max_steps=1", "train.eval_every=0"]
+    run = train(world_config(tiny_world, *small), tmp_path / "run")
+    out = tmp_path / "depth.json"
+    assert depth_main(["--checkpoint", str(run), "--data", str(tiny_world.dataroot), "--split", "synth_val", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "median |err|" in printed and "1-10 m" in printed
+    rows = json.loads(out.read_text())["rows"]
+    assert sum(r["cells"] for r in rows) > 100 and all(0 <= r["within_2m"] <= 1 for r in rows)
+    plain = train(load_run_config("tiny", [f"data.dataroot={tiny_world.dataroot}", f"data.version={tiny_world.version}",
+                                           "model.depth_head.enabled=false", *small]), tmp_path / "plain")
+    assert depth_main(["--checkpoint", str(plain), "--data", str(tiny_world.dataroot)]) == 2
+    assert "has no depth head" in capsys.readouterr().err
+    assert depth_main(["--checkpoint", str(run), "--data", str(tiny_world.dataroot), "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.startswith(f"error: --out {tmp_path}: is a folder")

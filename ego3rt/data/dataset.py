@@ -36,11 +36,11 @@ class NuScenesDataset(Dataset):
     parameters) and ``images`` None; ``Sample.to`` / ``Batch.to(device)`` finish them on the
     device. Otherwise ``images`` are finished here (the same values).
     Training samples of a model with a depth head (``model.depth_head.enabled``) also carry the key
-    frame's lidar ``points`` (:mod:`ego3rt.data.lidar`).
+    frame's lidar ``points`` (:mod:`ego3rt.data.lidar`); ``lidar`` True / False: every sample does / none does.
     """
 
     def __init__(self, cfg, split: str, train: bool, skip_bad: bool = False, allow_missing_cameras: bool = False,
-                 raw_images: bool = False) -> None:
+                 raw_images: bool = False, lidar: bool | None = None) -> None:
         if cfg.data.normalization == "auto":  # a config not made by load_run_config
             from ego3rt.pretrained import resolve_normalization
 
@@ -57,7 +57,7 @@ class NuScenesDataset(Dataset):
         self.index: Index = load_index(cfg, split, self.skip_bad, allow_missing=allow_missing_cameras)
         self.bad_loads = 0
         model = getattr(cfg, "model", None)
-        self.points = train and model is not None and model.depth_head.enabled
+        self.points = (train and model is not None and model.depth_head.enabled) if lidar is None else lidar
         self.missing_cameras = sorted({c for r in self.index.records for c in r.get("missing", [])},
                                       key=list(cfg.data.cameras).index)
         if self.missing_cameras:
