@@ -69,6 +69,11 @@ def test_targets_are_the_nearest_point_per_cell_inside_the_image_content():
     torch.testing.assert_close(fast, slow, rtol=0, atol=1e-4)
     whole = depth_targets(points, cameras, (8, 12))  # without content sizes the padding counts too
     assert (whole[0, 1] > 0).sum() > (fast[0, 1] > 0).sum()
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # as in a bf16 training step: the geometry stays fp32
+        torch.testing.assert_close(depth_targets(points, cameras, (8, 12), content), fast, rtol=0, atol=0)
+        logits = torch.randn(2, 6, 60, 8, 12)
+        torch.testing.assert_close(depth_loss(logits, fast, DepthHeadConfig(enabled=True)),
+                                   depth_loss(logits.double(), fast.double(), DepthHeadConfig(enabled=True)).float())
 
 
 def test_targets_match_the_devkits_projection_of_the_key_frame(tiny_world):

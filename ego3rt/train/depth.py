@@ -22,13 +22,20 @@ from torch import Tensor
 
 from ego3rt.geometry.camera_rig import CameraRig
 from ego3rt.model.config import DepthHeadConfig
+from ego3rt.precision import full_precision
 
 
 def depth_targets(points: list[Tensor], cameras: CameraRig, feature_hw: tuple[int, int], content_hw: Tensor | None = None) -> Tensor:
     """points: B of (P_b, 3) BEV-frame; cameras (B, N); content_hw (B, N, 2) each image's (h, w) before padding
-    (None: the whole padded image) -> (B, N, h, w) float32 nearest depth per cell, 0 where none."""
+    (None: the whole padded image) -> (B, N, h, w) float32 nearest depth per cell, 0 where none.
+    The projection runs in fp32 (or the cameras' float64) also under autocast."""
     if len(points) != cameras.batch_size:
         raise ValueError(f"points: expected one point cloud per sample ({cameras.batch_size}), got {len(points)}")
+    with full_precision(cameras.valid.device):
+        return _targets(points, cameras, feature_hw, content_hw)
+
+
+def _targets(points: list[Tensor], cameras: CameraRig, feature_hw: tuple[int, int], content_hw: Tensor | None) -> Tensor:
     h, w = feature_hw
     height, width = cameras.image_size
     out = []
@@ -57,7 +64,13 @@ def depth_loss(logits: Tensor, target: Tensor, cfg: DepthHeadConfig) -> Tensor:
     valid = (target >= cfg.depth_min) & (target < cfg.depth_max)
     if not valid.any():
         return logits.sum() * 0.0
-    log_p = F.log_softmax(logits.float(), dim=2).permute(0, 1, 3, 4, 2)[valid]  # v d
+    with full_precision(logits.device):
+        return _soft_cross_entropy(logits.float(), target, valid, cfg)
+
+
+def _soft_cross_entropy(logits: Tensor, target: Tensor, valid: Tensor, cfg: DepthHeadConfig) -> Tensor:
+    bins = logits.shape[2]
+    log_p = F.log_softmax(logits, dim=2).permute(0, 1, 3, 4, 2)[valid]  # v d
     t = ((target[valid] - cfg.depth_min) / cfg.depth_step - 0.5).clamp(0, bins - 1)
     low = t.floor().long().clamp(max=bins - 2)
     frac = t - low
