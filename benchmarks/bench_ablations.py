@@ -14,6 +14,9 @@ benchmark resumes where it stopped (one trained with other values of the keys se
 ``--speed-only`` times the variants without training any (Ego3RT always among them, as the reference
 of the ratios) and writes ``speed.json`` and ``speed.md``.
 
+The paper's setting: no depth supervision (``model.depth_head.enabled=false`` comes before the
+``--set`` overrides, which may turn it back on; the tiny preset trains one, README "Depth supervision").
+
 Variants (one change each against the preset):
     ego3rt            the preset itself (polar eyes, polar attention, adaptive offsets)
     rect-grid         a rectangular grid of as many eyes, no polar attention (which needs rays)
@@ -40,6 +43,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 METRICS = ("mAP", "NDS", "mATE", "mAOE", "iou/drivable_area", "mIoU")
+PAPER = ["model.depth_head.enabled=false"]  # the paper's setting, whatever the preset says
 
 
 def variants(cfg) -> dict[str, list[str]]:
@@ -226,6 +230,7 @@ def main() -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", type=Path, default=Path("runs/bench/ablations"))
     args = parser.parse_args()
+    args.overrides = [*PAPER, *args.overrides]
     if args.speed_only:
         return _speed_table(args)
     try:
