@@ -114,13 +114,17 @@ def section_inference(shape: dict, device: torch.device, args) -> dict:
 
 
 def synthetic_batch(images, cameras, grid, device: torch.device):
-    """A Batch of random images, the rig, and 20 random boxes of every class group per sample."""
+    """A Batch of random images, the rig, 20 random boxes of every class group per sample and a
+    lidar-like cloud (30,000 ground and wall points around the ego) for a depth head's targets."""
     from ego3rt.data.batch import Batch
 
     b = images.shape[0]
     generator = torch.Generator().manual_seed(0)
-    boxes, labels, attributes = [], [], []
+    boxes, labels, attributes, points = [], [], [], []
     for _ in range(b):
+        xy = (torch.rand(30_000, 2, generator=generator) * 2 - 1) * grid.x_max
+        z = torch.where(torch.rand(30_000, generator=generator) < 0.7, 0.0, torch.rand(30_000, generator=generator) * 4)
+        points.append(torch.cat([xy, z[:, None]], 1).to(device))
         count = 20
         xy = (torch.rand(count, 2, generator=generator) * 2 - 1) * 0.9 * grid.x_max
         size = torch.tensor([4.5, 1.9, 1.6]).repeat(count, 1)
@@ -131,7 +135,8 @@ def synthetic_batch(images, cameras, grid, device: torch.device):
         attributes.append(torch.full((count,), -1, dtype=torch.long, device=device))
     return Batch(images=images, cameras=cameras, boxes=boxes, labels=labels, attributes=attributes, maps=None,
                  sample_tokens=[f"s{i}" for i in range(b)], global_from_bev=torch.eye(4, dtype=torch.float64).repeat(b, 1, 1),
-                 camera_names=[[f"CAM{i}" for i in range(images.shape[1])]] * b)
+                 camera_names=[[f"CAM{i}" for i in range(images.shape[1])]] * b, points=points,
+                 content_hw=torch.tensor(cameras.image_size, device=device).repeat(b, images.shape[1], 1))
 
 
 def section_train(shape: dict, device: torch.device, args) -> dict:
