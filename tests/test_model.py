@@ -43,6 +43,8 @@ def total_loss(out: Ego3RTOutput) -> torch.Tensor:
         loss = loss + sum(v.sin().mean() for v in task.values())
     if out.seg is not None:
         loss = loss + out.seg.sin().mean()
+    if out.depth is not None:  # the tiny preset's auxiliary depth head (training mode)
+        loss = loss + out.depth.sin().mean()
     return loss
 
 
