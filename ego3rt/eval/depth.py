@@ -47,7 +47,7 @@ def depth_errors(model, cfg, split: str, batch_size: int = 2) -> list[dict]:
     head = cfg.model.depth_head
     dataset = NuScenesDataset(cfg, split, train=False, lidar=True)
     device = next(model.parameters()).device
-    centres = (head.depth_min + (torch.arange(head.bins) + 0.5) * head.depth_step).to(device)
+    centres = head.centres().to(device)
     expected, targets = [], []
     for start in range(0, len(dataset), batch_size):
         batch = collate([dataset[i] for i in range(start, min(start + batch_size, len(dataset)))]).to(device)

@@ -192,6 +192,12 @@ class DepthHeadConfig:
     def bins(self) -> int:
         return int(round((self.depth_max - self.depth_min) / self.depth_step))
 
+    def centres(self):
+        """(bins,) float32 metres: depth_min + (k + 1/2) depth_step."""
+        import torch
+
+        return self.depth_min + (torch.arange(self.bins, dtype=torch.float32) + 0.5) * self.depth_step
+
 
 @dataclass(frozen=True)
 class ModelConfig:
