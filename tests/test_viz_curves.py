@@ -12,7 +12,7 @@ from matplotlib.image import imread
 from ego3rt.errors import UserError
 from ego3rt.geometry.grid import BevGrid
 from ego3rt.viz.curves import (
-    draw_pr_curves, group_sums, load_metric_data, render_pr_curves, render_training_curves, split_log,
+    BOOKKEEPING, draw_pr_curves, group_sums, load_metric_data, render_pr_curves, render_training_curves, split_log,
 )
 from ego3rt.viz.stats import class_counts, location_heatmap, render_stats
 from ego3rt.viz.style import new_figure
@@ -22,7 +22,8 @@ def log_records() -> list[dict]:
     records = []
     for step in range(1, 31):
         records.append({"kind": "train", "step": step, "epoch": (step - 1) // 10, "lr": 1e-3 * step / 30,
-                        "loss": 3.5 / step, "det.car.heatmap": 2.0 / step, "det.car.box": 1.0 / step, "seg.walkway": 0.5 / step,
+                        "loss": 3.75 / step, "det.car.heatmap": 2.0 / step, "det.car.box": 1.0 / step, "seg.walkway": 0.5 / step,
+                        "depth": 0.25 / step,
                         "samples_per_s": 4.0 + step % 3, "grad_norm": 10.0})
         if step % 10 == 0:
             records.append({"kind": "eval", "step": step, "epoch": step // 10 - 1,
@@ -35,8 +36,9 @@ def test_split_log_series() -> None:
     train, evaluation = split_log(log_records())
     assert [s for s, _ in train["loss"]] == list(range(1, 31))
     assert train["det.car.heatmap"][1] == (2, 1.0)
-    sums = group_sums({k: v for k, v in train.items() if k != "loss"})
-    assert sorted(sums) == ["det", "seg"] and sums["det"][2] == (3, pytest.approx(1.0))
+    sums = group_sums({k: v for k, v in train.items() if k not in BOOKKEEPING and k != "loss"})
+    assert sorted(sums) == ["depth", "det", "seg"] and sums["det"][2] == (3, pytest.approx(1.0))
+    assert sums["depth"][1] == (2, pytest.approx(0.125))
     assert evaluation["detection.mAP"] == [(10, 0.1), (20, 0.2), (30, pytest.approx(0.3))]
     assert "segmentation.iou.walkway" not in evaluation  # NaN is left out, not plotted as a gap value
 

@@ -52,11 +52,10 @@ def split_log(records: list[dict[str, Any]]) -> tuple[dict[str, list[tuple[int, 
 
 
 def group_sums(series: dict[str, list[tuple[int, float]]]) -> dict[str, list[tuple[int, float]]]:
-    """Sum dotted named losses by their first part (``det.car.heatmap`` -> ``det``), step by step."""
+    """Sum named losses by their first part (``det.car.heatmap`` -> ``det``; an undotted loss such as
+    ``depth`` is a head of its own), step by step."""
     groups: dict[str, dict[int, float]] = {}
     for key, points in series.items():
-        if "." not in key:
-            continue
         group = groups.setdefault(key.split(".")[0], {})
         for step, value in points:
             group[step] = group.get(step, 0.0) + value
