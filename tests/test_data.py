@@ -38,6 +38,8 @@ AUGMENTATIONS = {
     "nonuniform_resize": ["data.resize_hw=[90, 150]"],  # the official 1600 -> 1500 kind of resize
     "upscale_crop": ["data.resize_hw=[135, 240]", "data.crop_hw=[100, 200]"],
     "random_crop": ["data.resize_hw=[120, 200]", "data.crop_hw=[96, 160]", "data.random_crop=true"],
+    "flip": ["data.flip_prob=1.0"],
+    "crop_flip": ["data.resize_hw=[120, 200]", "data.crop_hw=[96, 160]", "data.random_crop=true", "data.flip_prob=1.0"],
 }
 
 
@@ -204,6 +206,30 @@ def test_images_boxes_and_maps_stay_consistent_under_augmentation(world: Path, n
     torch.testing.assert_close(sample.boxes, reference.boxes, equal_nan=True)
     assert torch.equal(sample.maps, reference.maps)
     torch.testing.assert_close(sample.cameras.ego_from_cam, reference.cameras.ego_from_cam)
+    mirrored = train and "data.flip_prob=1.0" in AUGMENTATIONS[name]
+    assert bool((batch.cameras.intrinsics[0, :, 0, 0] < 0).all()) == mirrored  # mirrored images have fx < 0
+
+
+def test_flip_mirrors_the_pixels_and_draws_only_when_on(world: Path) -> None:
+    """A mirrored training image is the unmirrored one reversed left-right; flip_prob 0 draws nothing from the rng."""
+    from ego3rt.data.images import plan_geometry
+
+    cfg = handmade_config(world, "data.photometric=false", "data.resize_hw=[90, 150]")  # padded to 96x160
+    plain = NuScenesDataset(cfg, "hm_train", train=True)[1]
+    flipped = NuScenesDataset(handmade_config(world, "data.photometric=false", "data.resize_hw=[90, 150]",
+                                              "data.flip_prob=1.0"), "hm_train", train=True)[1]
+    w = _resized_hw(cfg)[1]
+    assert plain.images.shape[-1] > w  # padded on the right: the padding stays where it is
+    assert torch.equal(flipped.images[..., w:], plain.images[..., w:])
+    assert torch.equal(flipped.images[..., :w], plain.images[..., :w].flip(-1))
+    cfg = handmade_config(world, "data.flip_prob=0.3").data
+    rng = random.Random(3)
+    draws = [plan_geometry((90, 160), cfg, train=True, rng=rng).flip for _ in range(4000)]
+    assert abs(np.mean(draws) - 0.3) < 0.03
+    assert not any(plan_geometry((90, 160), cfg, train=False, rng=rng).flip for _ in range(100))
+    off, rng = handmade_config(world).data, random.Random(3)
+    plan_geometry((90, 160), off, train=True, rng=rng)
+    assert rng.random() == random.Random(3).random()  # nothing drawn: runs without the flip stay bit-identical
 
 
 def test_collate_pads_different_camera_counts_with_the_mask(world: Path) -> None:

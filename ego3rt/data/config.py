@@ -17,7 +17,7 @@ class DataConfig:
     Image pipeline (geometry folded into the intrinsics, see :mod:`ego3rt.data.images`)::
 
         source (H0, W0) --resize--> resize_hw, or (H0 * sy, W0 * sx) by resize_scale
-                        --crop--> crop_hw --pad right/bottom--> multiple of pad_divisor
+                        --crop--> crop_hw --mirror (training, flip_prob)--> --pad right/bottom--> multiple of pad_divisor
 
     Official: 1600x900 -> 1500x900 (fx, cx * 0.9375) -> pad to 1504x928, caffe BGR, std 1. The
     default resize_scale (0.9375, 1) gives exactly that on nuScenes, and the same non-uniform
@@ -37,6 +37,10 @@ class DataConfig:
     # centre; training crops at a random offset when random_crop is true.
     crop_hw: tuple[int, int] | None = None
     random_crop: bool = False
+    # Training only: mirror each image left-right with this probability (drawn per image), the
+    # intrinsics mirrored with it (fx -> -fx, cx -> W - cx), so every projection stays exact and the
+    # BEV targets are unchanged (the image-view flip of BEVDet's augmentation). 0: never (the authors').
+    flip_prob: float = 0.0
     pad_divisor: int = 32
     # "caffe": BGR, minus mean, std 1 (the authors' ResNet); "imagenet": RGB in [0, 1], ImageNet mean/std;
     # "auto": what the backbone weights expect (model.backbone.pretrained; caffe without a file),
@@ -86,6 +90,7 @@ class DataConfig:
         in_range(0.0, 180.0, hue=self.hue)
         at_least(0, index_workers=self.index_workers)
         in_range(0, 4, min_train_visibility=self.min_train_visibility)
+        in_range(0.0, 1.0, flip_prob=self.flip_prob)
 
     def split(self, train: bool) -> str:
         return self.train_split if train else self.val_split

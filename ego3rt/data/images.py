@@ -5,6 +5,7 @@ Geometry (pixels as in :mod:`ego3rt.geometry`, continuous, centres at i + 0.5)::
 
     resize by (sx, sy):     u' = sx * u            K' = diag(sx, sy, 1) @ K
     crop at (left, top):    u' = u - left          K'[0, 2] -= left, K'[1, 2] -= top
+    mirror (width Wc):      u' = Wc - u            K'[0] = Wc * K[2] - K[0]   (fx -> -fx, cx -> Wc - cx)
     pad right / bottom:     u' = u                 K' = K, only the image size grows
 
 Resizing that samples at pixel centres (OpenCV, or ``align_corners=False``) maps them exactly so,
@@ -71,7 +72,8 @@ def _decode_failure(path: str | Path) -> str:
 
 @dataclass(frozen=True)
 class ImageGeometry:
-    """What happens to one source image: resize to resized_hw, crop at (left, top) to cropped_hw, pad to padded_hw."""
+    """What happens to one source image: resize to resized_hw, crop at (left, top) to cropped_hw,
+    mirror left-right if ``flip``, pad to padded_hw."""
 
     source_hw: tuple[int, int]
     resized_hw: tuple[int, int]
@@ -79,6 +81,7 @@ class ImageGeometry:
     top: int
     cropped_hw: tuple[int, int]
     padded_hw: tuple[int, int]
+    flip: bool = False
 
     @property
     def scale(self) -> tuple[float, float]:
@@ -91,10 +94,13 @@ class ImageGeometry:
         out = k * k.new_tensor([sx, sy, 1.0])[:, None]
         out[..., 0, 2] -= self.left
         out[..., 1, 2] -= self.top
+        if self.flip:  # u' = Wc - u: the first row becomes Wc * (last row) - (first row)
+            out[..., 0, :] = self.cropped_hw[1] * out[..., 2, :] - out[..., 0, :]
         return out
 
     def apply(self, image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """(H0, W0, 3) -> (Hc, Wc, 3) resized and cropped (a view when nothing is resized); padding comes later.
+        """(H0, W0, 3) -> (Hc, Wc, 3) resized, cropped and mirrored (a view when nothing is resized);
+        padding comes later.
 
         ``out``: a (>= Hc, >= Wc, 3) uint8 array (rows may be padded) to write into instead, resizing
         straight into it when nothing is cropped; its top-left (Hc, Wc, 3) view is returned.
@@ -111,12 +117,14 @@ class ImageGeometry:
         if self.resized_hw != self.source_hw:
             sx, sy = self.scale
             interpolation = cv2.INTER_AREA if min(sx, sy) < 0.5 else cv2.INTER_LINEAR
-            direct = target is not None and self.cropped_hw == self.resized_hw
+            direct = target is not None and self.cropped_hw == self.resized_hw and not self.flip
             image = cv2.resize(image, (self.resized_hw[1], self.resized_hw[0]), dst=target if direct else None,
                                interpolation=interpolation)
             if direct:
                 return target
         image = image[self.top:self.top + h, self.left:self.left + w]
+        if self.flip:
+            image = image[:, ::-1]
         if target is None:
             return image
         target[...] = image
@@ -124,7 +132,8 @@ class ImageGeometry:
 
 
 def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random.Random | None = None) -> ImageGeometry:
-    """The resize / crop / pad of one image under ``data_cfg`` (random crop offset only when training)."""
+    """The resize / crop / mirror / pad of one image under ``data_cfg`` (random crop offset and mirror
+    only when training; nothing is drawn from rng for an augmentation that is off)."""
     if data_cfg.resize_hw is not None:
         resized = tuple(data_cfg.resize_hw)
     else:
@@ -139,9 +148,10 @@ def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random
         top, left = rng.randint(0, spare_h), rng.randint(0, spare_w)
     else:
         top, left = spare_h, spare_w // 2  # bottom centre: keep the road, drop the sky
+    flip = bool(train and data_cfg.flip_prob > 0 and (rng or random).random() < data_cfg.flip_prob)
     d = data_cfg.pad_divisor
     padded = (math.ceil(cropped[0] / d) * d, math.ceil(cropped[1] / d) * d)
-    return ImageGeometry(tuple(source_hw), resized, left, top, cropped, padded)
+    return ImageGeometry(tuple(source_hw), resized, left, top, cropped, padded, flip)
 
 
 def _mean_std(style: str) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...], float]:
