@@ -111,7 +111,11 @@ def _in_child(function, *args) -> dict[str, float]:
 
 VARIANTS = {"fp32": ("fp32", False), "fp32-cl": ("fp32", True), "bf16-cl": ("bf16", True), "bf16": ("bf16", False)}
 # "<variant>+<suffix>": the variant with these settings too, e.g. "bf16-cl+depth"
-SUFFIXES = {"depth": ["model.depth_head.enabled=true"]}
+SUFFIXES = {
+    "depth": ["model.depth_head.enabled=true"],
+    "stride4": ["model.backbone.out_indices=[1, 2, 3, 4]"],  # a stride-4 level (C2) for the encoder, MVAA and depth head
+    "flip": ["data.flip_prob=0.5"],  # the image mirror in the loader
+}
 
 
 def _variant(name: str) -> tuple[str, bool, list[str]] | None:
