@@ -37,6 +37,7 @@ from ego3rt.data.maps import map_targets
 from ego3rt.data.records import sample_record
 from ego3rt.data.tables import map_folder, open_map, open_nuscenes, split_scenes, table_files
 from ego3rt.errors import UserError
+from ego3rt.forking import init_forked_worker
 from ego3rt.interrupts import raise_if_interrupted
 
 INDEX_FORMAT = 3  # 2: per-box visibility levels; 3: the key frame's lidar file and pose
@@ -182,13 +183,6 @@ def _index_one(token: str) -> tuple[str, Any, np.ndarray | None]:
         return "bad", str(error), None
 
 
-def _ignore_interrupts() -> None:
-    """Ctrl-C reaches the whole process group: the main process stops the pool, workers print nothing."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def _index_samples(tokens: list[str], workers: int, desc: str, **state: Any):
     """(status, record or message, packed maps) of every token, in order; in forked processes when many.
 
@@ -212,7 +206,7 @@ def _index_samples(tokens: list[str], workers: int, desc: str, **state: Any):
         gc.collect()
         gc.freeze()
         try:
-            with multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_interrupts) as pool:
+            with multiprocessing.get_context("fork").Pool(workers, initializer=init_forked_worker) as pool:
                 for status, value, packed in tqdm(pool.imap(_index_one, tokens, chunksize=8), **progress):
                     yield status, _tensors(value) if status == "ok" else value, packed
         finally:

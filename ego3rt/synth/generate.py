@@ -18,7 +18,6 @@ import json
 import multiprocessing
 import os
 import shutil
-import signal
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from ego3rt.forking import init_forked_worker
 from ego3rt.interrupts import raise_if_interrupted
 from ego3rt.outputs import os_refusal
 from ego3rt.synth.config import SynthConfig
@@ -151,11 +151,6 @@ def _scene_job(scene: int) -> tuple[str, dict[str, list[dict]]]:
     return name, tables.records
 
 
-def _ignore_interrupts() -> None:
-    """Ctrl-C reaches the whole process group: the main process stops the pool, workers print nothing."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def _scenes_in_parallel(world: SynthWorld, root: Path, cal_tokens: dict[str, str], logs: list[str]):
     """(scene name, its table records) per scene, in scene order, from cfg.workers forked processes.
 
@@ -169,7 +164,7 @@ def _scenes_in_parallel(world: SynthWorld, root: Path, cal_tokens: dict[str, str
         if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
             yield from map(_scene_job, range(world.cfg.scenes))
             return
-        with multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_interrupts) as pool:
+        with multiprocessing.get_context("fork").Pool(workers, initializer=init_forked_worker) as pool:
             yield from pool.imap(_scene_job, range(world.cfg.scenes))
     finally:
         _FORKED = None
