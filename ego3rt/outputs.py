@@ -3,6 +3,7 @@
     check_output_dir(path, "--out")    a folder that exists or can be created, and can be written in
     check_output_file(path, "--out")   a file name (not a folder) whose folder can be written in
     os_refusal(error, path, "...")     an OSError as UserError "<path>: cannot <what> (<cause>)"
+    process_alive(pid)                 whether the process that named a temporary folder still runs
 
 Writability is probed by creating (and removing) an empty temporary file in the nearest folder
 that exists, so a read-only or immutable folder, a read-only filesystem, or a path running
@@ -88,3 +89,14 @@ def contains_cwd(path: Path) -> bool:
     """Whether ``path`` is the current folder or one above it (replacing it would pull the floor away)."""
     here, target = Path.cwd().resolve(), path.resolve()
     return here == target or target in here.parents
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (on this machine): a temporary named after a dead one is stale."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True

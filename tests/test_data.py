@@ -383,6 +383,26 @@ def test_collate_pads_different_image_sizes(world: Path) -> None:
     assert single.images.shape == (1, 3, 3, 96, 160) and torch.equal(single.images[0], small.images)
 
 
+def test_index_build_removes_the_temporaries_of_dead_builds(tmp_path: Path) -> None:
+    """A build killed mid-write (SIGTERM, SIGKILL) leaves its <index>.tmp-<pid>; the next build removes it,
+    and keeps the one of a build that still runs."""
+    import subprocess
+    import sys
+
+    from ego3rt.data.index import cache_root, fingerprint
+
+    root = make_world(tmp_path / "root")
+    cfg = handmade_config(root)
+    final = cache_root(cfg) / f"{cfg.data.version}_hm_val_{fingerprint(cfg, 'hm_val', False)[:16]}"
+    finished = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead, running = final.with_name(f"{final.name}.tmp-{int(finished.stdout)}"), final.with_name(f"{final.name}.tmp-{os.getppid()}")
+    for folder in (dead, running):
+        (folder / "half").mkdir(parents=True)
+    dataset = NuScenesDataset(cfg, "hm_val", train=False)
+    assert dataset.index.built and dataset.index.path == final
+    assert not dead.exists() and running.is_dir()
+
+
 def test_cache_folder_from_the_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from ego3rt.data.index import cache_root
 

@@ -7,13 +7,12 @@ killed mid-way leaves only such folders, which the next run removes once their p
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 from pathlib import Path
 
 from ego3rt.errors import UserError
-from ego3rt.outputs import check_output_dir, contains_cwd
+from ego3rt.outputs import check_output_dir, contains_cwd, process_alive
 
 MARKER = ".ego3rt-synth.json"
 # What `ego3rt synth` writes at the top of a root (and the index cache that may sit beside it).
@@ -51,16 +50,6 @@ def check_target(out_dir: Path, overwrite: bool) -> None:
                             f"(it has no {MARKER} and holds other files); remove it yourself or choose another folder")
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process
-        return True
-    return True
-
-
 def remove_stale_temporaries(out_dir: Path) -> list[Path]:
     """Remove ``.<name>.partial-<pid>`` / ``.old-<pid>`` folders beside ``out_dir`` whose process is gone."""
     removed = []
@@ -69,7 +58,7 @@ def remove_stale_temporaries(out_dir: Path) -> list[Path]:
         return removed
     for path in parent.iterdir():
         match = _TEMPORARY.fullmatch(path.name)
-        if match and match["name"] == out_dir.name and path.is_dir() and not _alive(int(match["pid"])):
+        if match and match["name"] == out_dir.name and path.is_dir() and not process_alive(int(match["pid"])):
             shutil.rmtree(path, ignore_errors=True)
             removed.append(path)
     return removed
