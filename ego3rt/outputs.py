@@ -3,7 +3,7 @@
     check_output_dir(path, "--out")    a folder that exists or can be created, and can be written in
     check_output_file(path, "--out")   a file name (not a folder) whose folder can be written in
     os_refusal(error, path, "...")     an OSError as UserError "<path>: cannot <what> (<cause>)"
-    process_alive(pid)                 whether the process that named a temporary folder still runs
+    remove_dead_temporaries(folder, r"...-(?P<pid>\d+)")   the folders there named after processes that are gone
 
 Writability is probed by creating (and removing) an empty temporary file in the nearest folder
 that exists, so a read-only or immutable folder, a read-only filesystem, or a path running
@@ -13,6 +13,8 @@ through a regular file is refused up front, whoever runs the command (root inclu
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -91,8 +93,7 @@ def contains_cwd(path: Path) -> bool:
     return here == target or target in here.parents
 
 
-def process_alive(pid: int) -> bool:
-    """Whether process ``pid`` exists (on this machine): a temporary named after a dead one is stale."""
+def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -100,3 +101,18 @@ def process_alive(pid: int) -> bool:
     except PermissionError:  # someone else's process
         return True
     return True
+
+
+def remove_dead_temporaries(folder: Path, pattern: str) -> list[Path]:
+    """Remove the folders in ``folder`` whose whole name matches ``pattern`` (a regex with a group
+    ``pid``) and whose process no longer runs on this machine: what a killed run left. Returns them."""
+    removed = []
+    if not folder.is_dir():
+        return removed
+    regex = re.compile(pattern)
+    for path in folder.iterdir():
+        match = regex.fullmatch(path.name)
+        if match and path.is_dir() and not _alive(int(match["pid"])):
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+    return removed

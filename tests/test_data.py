@@ -384,8 +384,10 @@ def test_collate_pads_different_image_sizes(world: Path) -> None:
 
 
 def test_index_build_removes_the_temporaries_of_dead_builds(tmp_path: Path) -> None:
-    """A build killed mid-write (SIGTERM, SIGKILL) leaves its <index>.tmp-<pid>; the next build removes it,
-    and keeps the one of a build that still runs."""
+    """A build killed mid-write (SIGTERM, SIGKILL) leaves its <index>.tmp-<host>-<pid>; the next build on
+    that host removes it, and keeps the one of a build that still runs and any of another host (a cache
+    on a shared filesystem: a pid means nothing elsewhere)."""
+    import socket
     import subprocess
     import sys
 
@@ -395,12 +397,15 @@ def test_index_build_removes_the_temporaries_of_dead_builds(tmp_path: Path) -> N
     cfg = handmade_config(root)
     final = cache_root(cfg) / f"{cfg.data.version}_hm_val_{fingerprint(cfg, 'hm_val', False)[:16]}"
     finished = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
-    dead, running = final.with_name(f"{final.name}.tmp-{int(finished.stdout)}"), final.with_name(f"{final.name}.tmp-{os.getppid()}")
-    for folder in (dead, running):
+    host, dead_pid = socket.gethostname(), int(finished.stdout)
+    dead = final.with_name(f"{final.name}.tmp-{host}-{dead_pid}")
+    running = final.with_name(f"{final.name}.tmp-{host}-{os.getppid()}")
+    elsewhere = final.with_name(f"{final.name}.tmp-{host}x-{dead_pid}")
+    for folder in (dead, running, elsewhere):
         (folder / "half").mkdir(parents=True)
     dataset = NuScenesDataset(cfg, "hm_val", train=False)
     assert dataset.index.built and dataset.index.path == final
-    assert not dead.exists() and running.is_dir()
+    assert not dead.exists() and running.is_dir() and elsewhere.is_dir()
 
 
 def test_cache_folder_from_the_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -23,7 +23,9 @@ import hashlib
 import io
 import json
 import os
+import re
 import shutil
+import socket
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +41,7 @@ from ego3rt.data.tables import map_folder, open_map, open_nuscenes, split_scenes
 from ego3rt.errors import UserError
 from ego3rt.forking import init_forked_worker
 from ego3rt.interrupts import raise_if_interrupted
-from ego3rt.outputs import process_alive
+from ego3rt.outputs import remove_dead_temporaries
 
 INDEX_FORMAT = 3  # 2: per-box visibility levels; 3: the key frame's lidar file and pose
 
@@ -216,16 +218,6 @@ def _index_samples(tokens: list[str], workers: int, desc: str, **state: Any):
         _POOL_STATE.clear()
 
 
-def _remove_stale_temporaries(final: Path) -> None:
-    """Remove ``<final>.tmp-<pid>`` folders of builds whose process is gone (killed mid-build)."""
-    if not final.parent.is_dir():
-        return
-    for path in final.parent.glob(f"{final.name}.tmp-*"):
-        pid = path.name.rsplit("-", 1)[1]
-        if pid.isdigit() and path.is_dir() and not process_alive(int(pid)):
-            shutil.rmtree(path, ignore_errors=True)
-
-
 def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False, allow_missing: bool = False) -> Index:
     """Read every sample of ``split`` with the devkit, rasterise the maps, and write the cache folder.
 
@@ -238,8 +230,10 @@ def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False, 
         raise UserError("data.dataroot: not set (expected the folder holding the nuScenes-format tables)")
     expected = fingerprint(cfg, split, allow_missing)
     final = cache_root(cfg) / f"{cfg.data.version}_{split}_{expected[:16]}"
-    tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
-    _remove_stale_temporaries(final)
+    # <index>.tmp-<host>-<pid>: a cache shared by several machines must not lose another host's build
+    host = socket.gethostname()
+    tmp = final.with_name(f"{final.name}.tmp-{host}-{os.getpid()}")
+    remove_dead_temporaries(final.parent, rf"{re.escape(final.name)}\.tmp-{re.escape(host)}-(?P<pid>\d+)")
     try:
         skipped, total = _write(cfg, split, skip_bad, expected, tmp, allow_missing)
         raise_if_interrupted()
@@ -264,7 +258,6 @@ def build_index(cfg, split: str, skip_bad: bool = False, replace: bool = False, 
 
 def _write(cfg, split: str, skip_bad: bool, expected: str, tmp: Path, allow_missing: bool = False) -> tuple[list[str], int]:
     """Write index.pt (and maps.npy) of ``split`` into the folder ``tmp``; returns (skipped messages, samples)."""
-
     root = cfg.data.dataroot
     nusc = open_nuscenes(root, cfg.data.version)
     names = set(split_scenes(nusc, split))

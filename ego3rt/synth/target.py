@@ -8,16 +8,14 @@ killed mid-way leaves only such folders, which the next run removes once their p
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 
 from ego3rt.errors import UserError
-from ego3rt.outputs import check_output_dir, contains_cwd, process_alive
+from ego3rt.outputs import check_output_dir, contains_cwd, remove_dead_temporaries
 
 MARKER = ".ego3rt-synth.json"
 # What `ego3rt synth` writes at the top of a root (and the index cache that may sit beside it).
 _OURS = {"samples", "maps", "preview.png", ".ego3rt_cache", MARKER}
-_TEMPORARY = re.compile(r"\.(?P<name>.+)\.(?:partial|old)-(?P<pid>\d+)")
 
 
 def is_synth_root(folder: Path) -> bool:
@@ -52,13 +50,5 @@ def check_target(out_dir: Path, overwrite: bool) -> None:
 
 def remove_stale_temporaries(out_dir: Path) -> list[Path]:
     """Remove ``.<name>.partial-<pid>`` / ``.old-<pid>`` folders beside ``out_dir`` whose process is gone."""
-    removed = []
-    parent = out_dir.absolute().parent
-    if not parent.is_dir():
-        return removed
-    for path in parent.iterdir():
-        match = _TEMPORARY.fullmatch(path.name)
-        if match and match["name"] == out_dir.name and path.is_dir() and not process_alive(int(match["pid"])):
-            shutil.rmtree(path, ignore_errors=True)
-            removed.append(path)
-    return removed
+    pattern = rf"\.{re.escape(out_dir.name)}\.(?:partial|old)-(?P<pid>\d+)"
+    return remove_dead_temporaries(out_dir.absolute().parent, pattern)
