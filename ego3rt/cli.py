@@ -88,9 +88,10 @@ def _main(argv: list[str] | None) -> int:
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return error.exit_code
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM through ego3rt.interrupts
+        message, code = interrupts.exit_status()
+        print(f"error: {message}", file=sys.stderr)
+        return code
     except OSError as error:  # the disk or the filesystem refused: not a bug of ours
         if os.environ.get("EGO3RT_DEBUG"):
             traceback.print_exc()

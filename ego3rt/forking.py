@@ -2,20 +2,44 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
+import threading
+import time
+
+PARENT_POLL_S = 0.5
 
 
 def init_forked_worker() -> None:
     """Run first in each forked pool worker.
 
     Ctrl-C reaches the whole process group: the main process stops the pool, the workers ignore it
-    and print nothing. One torch thread: a child forked after its parent ran a multi-threaded op
-    inherits GNU OpenMP's thread-pool state without the threads, and its first parallel op (an MKL
-    matmul, say) waits for them for ever: a silent hang, not an error. PyTorch's DataLoader workers
-    use one thread for the same reason.
+    and print nothing. SIGTERM goes back to its default (the parent's handler, inherited by the
+    fork, would raise KeyboardInterrupt inside a task and print its traceback when the pool
+    terminates its workers). A worker whose parent is gone (killed with SIGKILL, say) exits at once
+    and silently: it would otherwise finish its task and die on a traceback of a broken pipe.
+
+    One torch thread: a child forked after its parent ran a multi-threaded op inherits GNU OpenMP's
+    thread-pool state without the threads, and its first parallel op (an MKL matmul, say) waits for
+    them for ever: a silent hang, not an error. PyTorch's DataLoader workers use one thread for the
+    same reason.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)  # writing to a dead parent ends the worker quietly
+    from ego3rt import interrupts
+
+    interrupts.reset()
+    parent = os.getppid()
+    threading.Thread(target=_exit_when_orphaned, args=(parent,), name="ego3rt-parent-watch", daemon=True).start()
     torch = sys.modules.get("torch")  # a pool whose parent never imported torch has nothing to set
     if torch is not None:
         torch.set_num_threads(1)
+
+
+def _exit_when_orphaned(parent: int) -> None:
+    """Poll the parent's pid; once this process was re-parented, end it without clean-up."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)

@@ -1,4 +1,4 @@
-"""Where a command will write, checked before it does any work, and operating-system refusals as one line.
+r"""Where a command will write, checked before it does any work, and operating-system refusals as one line.
 
     check_output_dir(path, "--out")    a folder that exists or can be created, and can be written in
     check_output_file(path, "--out")   a file name (not a folder) whose folder can be written in

@@ -130,9 +130,11 @@ def test_bad_input_found_while_running_is_one_line_and_nothing_lost(case: Case, 
 # synth is slow-marked: on a loaded machine synth twice finished with exit 0 after the SIGINT. Not
 # reproduced since (20 tries, idle and loaded); a KeyboardInterrupt swallowed by Python (raised in a
 # __del__ or a finalizer) would do it, and ego3rt.interrupts now stops the commit after one (tests/test_interrupts.py).
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
 @pytest.mark.parametrize("command", [pytest.param("synth", marks=pytest.mark.slow), pytest.param("train", marks=pytest.mark.slow)])
-def test_ctrl_c_is_one_line_exit_130_and_leaves_no_temporary_files(command: str, shared, tmp_path: Path) -> None:
-    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it (the workers get it too)."""
+def test_an_interrupt_is_one_line_and_leaves_no_temporary_files_or_workers(command: str, how: str, shared, tmp_path: Path) -> None:
+    """ctrl-c: SIGINT to the whole process group, as a terminal sends it (the workers get it too), exit 130.
+    sigterm: SIGTERM to the main process only, as `kill PID` or a batch scheduler's time limit sends it, exit 143."""
     world, _, cache = shared
     if command == "synth":
         argv = ["synth", "--preset", "tiny", "--out", str(tmp_path / "w"), "--scenes", "40", "--set", "workers=2"]  # long enough to be interrupted mid-way
@@ -145,13 +147,37 @@ def test_ctrl_c_is_one_line_exit_130_and_leaves_no_temporary_files(command: str,
     process = subprocess.Popen([sys.executable, "-m", "ego3rt", *argv], cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
                                stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 300
-    while not started():
+    while not (started() and _children(process.pid)):  # synth's pool, train's loader worker
         assert process.poll() is None, process.stderr.read()
         assert time.monotonic() < deadline
         time.sleep(0.05)
-    os.killpg(process.pid, signal.SIGINT)
+    workers = _children(process.pid)
+    if how == "ctrl-c":
+        os.killpg(process.pid, signal.SIGINT)
+    else:
+        os.kill(process.pid, signal.SIGTERM)
     _, err = process.communicate(timeout=120)
-    assert process.returncode == 130 and err == "error: interrupted\n", err[-3000:]
+    expected = (130, "error: interrupted\n") if how == "ctrl-c" else (143, "error: terminated (SIGTERM)\n")
+    assert (process.returncode, err) == expected, err[-3000:]
     assert not _temporary([str(p) for p in tmp_path.rglob("*")])
     if command == "synth":
         assert sorted(p.name for p in tmp_path.iterdir()) == []
+    deadline = time.monotonic() + 30
+    while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [pid for pid in workers if _running(pid)], "workers outlived the command"
+
+
+def _children(pid: int) -> list[int]:
+    """The child processes of ``pid`` (Linux /proc; empty elsewhere)."""
+    found = []
+    for task in Path(f"/proc/{pid}/task").glob("*/children"):
+        found += [int(child) for child in task.read_text().split()]
+    return found
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

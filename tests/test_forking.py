@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 import torch
 
-from ego3rt.forking import init_forked_worker
+from ego3rt.forking import PARENT_POLL_S, init_forked_worker
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _threaded_matmul(seed: int) -> float:
@@ -28,3 +36,69 @@ def test_forked_workers_compute_after_the_parent_used_its_threads() -> None:
     finally:
         torch.set_num_threads(threads)
     assert results == pytest.approx([_threaded_matmul(seed) for seed in range(4)], rel=1e-9)  # thread counts may reorder sums
+
+
+_ORPHAN_SCRIPT = """
+import multiprocessing, os, sys, time
+from ego3rt.forking import init_forked_worker
+
+def task(_):
+    time.sleep(60)  # the parent is killed long before this returns
+    return os.getpid()
+
+pool = multiprocessing.get_context("fork").Pool(1, initializer=init_forked_worker)
+pool.map_async(task, [0])
+time.sleep(0.5)
+print(*[child.pid for child in multiprocessing.active_children()], flush=True)
+time.sleep(120)
+"""
+
+
+def _alive(pid: int) -> bool:
+    """Running (not a zombie waiting for a reaper that a container's init may never be)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file() or "fork" not in multiprocessing.get_all_start_methods(),
+                    reason="needs fork and /proc")
+def test_a_forked_worker_ends_at_once_and_silently_when_its_parent_is_killed(tmp_path) -> None:
+    """SIGKILL (or an out-of-memory kill) of the parent: its pool workers would finish their task and
+    then print a BrokenPipeError traceback each; they exit within the watch's poll instead."""
+    stderr = tmp_path / "stderr"
+    with stderr.open("w") as err:
+        parent = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT], stdout=subprocess.PIPE, stderr=err, text=True,
+                                  cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        (worker,) = map(int, parent.stdout.readline().split())
+        assert _alive(worker)
+        parent.kill()
+        parent.wait(timeout=30)
+    deadline = time.monotonic() + 10 * PARENT_POLL_S + 5
+    while _alive(worker) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(worker), "the orphaned worker is still running"
+    assert stderr.read_text() == ""
+
+
+@pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="no fork on this platform")
+def test_a_forked_worker_takes_sigterm_by_default(tmp_path) -> None:
+    """A pool's terminate() sends SIGTERM: the parent's ego3rt.interrupts handler, copied by the fork,
+    would turn it into a KeyboardInterrupt and a traceback inside the task."""
+    from ego3rt import interrupts
+
+    previous = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    interrupts.install()
+    try:
+        with multiprocessing.get_context("fork").Pool(1, initializer=init_forked_worker) as pool:
+            assert pool.apply_async(_sigterm_disposition).get(timeout=60) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        interrupts.reset()
+
+
+def _sigterm_disposition():
+    return signal.getsignal(signal.SIGTERM)
