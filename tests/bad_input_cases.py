@@ -76,6 +76,14 @@ def unknown_log_token(env: Env) -> None:
     _edit_rows(world_copy(env) / "v1.0-synth" / "scene.json", lambda rows: rows[0].update(log_token="nope"))
 
 
+def zero_box_size(env: Env) -> None:
+    _edit_rows(world_copy(env) / "v1.0-synth" / "sample_annotation.json", lambda rows: rows[-1].update(size=[0, 1.8, 1.5]))
+
+
+def text_timestamp(env: Env) -> None:
+    _edit_rows(world_copy(env) / "v1.0-synth" / "sample.json", lambda rows: rows[0].update(timestamp="yesterday"))
+
+
 def missing_table(env: Env) -> None:
     (world_copy(env) / "v1.0-synth" / "ego_pose.json").unlink()
 
@@ -215,6 +223,10 @@ CASES = [
     Case("index-bad-json", ("index", "--data", "{d}/w", "--config", "tiny"), "scene.json: not valid JSON", bad_table_json),
     Case("index-log-token", ("index", "--data", "{d}/w", "--config", "tiny"), "has log_token 'nope', which is not in log.json",
          unknown_log_token),
+    Case("index-box-size", ("index", "--data", "{d}/w", "--config", "tiny"),
+         "has size [0, 1.8, 1.5] (expected 3 finite numbers > 0, w l h in metres)", zero_box_size),
+    Case("eval-text-timestamp", ("eval", "--checkpoint", "{c}", "--data", "{d}/w", "--split", "synth_val"),
+         "has timestamp 'yesterday' (expected an integer, microseconds)", text_timestamp),
     Case("index-missing-table", ("index", "--data", "{d}/w", "--config", "tiny"), "ego_pose.json: missing table file",
          missing_table),
     Case("index-truncated-jpeg", ("index", "--data", "{d}/w", "--config", "tiny"), "truncated image", truncated_jpeg),

@@ -59,6 +59,7 @@ def open_nuscenes(dataroot: str | Path, version: str):
     or links to a token that does not exist (:mod:`ego3rt.data.references`)."""
     from nuscenes.nuscenes import NuScenes
 
+    from ego3rt.data.fields import first_field_problem
     from ego3rt.data.references import first_problem
 
     table_files(dataroot, version)
@@ -71,10 +72,12 @@ def open_nuscenes(dataroot: str | Path, version: str):
     except UnicodeDecodeError as error:
         raise UserError(f"{folder}: a table is not UTF-8 text ({error.reason})") from None
     except Exception as error:  # noqa: BLE001 - the devkit's reverse index raises KeyError, TypeError, IndexError, Exception
-        problem = first_problem(_raw_tables(folder))
+        raw = _raw_tables(folder)
+        problem = first_problem(raw) or first_field_problem(raw)
         raise UserError(f"{folder}/{problem}" if problem else
                         f"{folder}: tables are inconsistent ({type(error).__name__}: {error})") from None
-    problem = first_problem({name: getattr(nusc, name) for name in TABLES})
+    tables = {name: getattr(nusc, name) for name in TABLES}
+    problem = first_problem(tables) or first_field_problem(tables)
     if problem:
         raise UserError(f"{folder}/{problem}")
     return nusc
