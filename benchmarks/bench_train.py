@@ -4,7 +4,8 @@
         [--variants fp32,fp32-cl,bf16-cl] [--curve-steps 300]
 
 Per variant (precision and memory layout: ``fp32`` = fp32 NCHW, ``fp32-cl`` = fp32 channels_last,
-``bf16-cl`` = bf16 autocast with channels_last, the default where the CPU has AMX / AVX512-BF16),
+``bf16-cl`` = bf16 autocast with channels_last, the default where the CPU has AMX / AVX512-BF16;
+a bf16 variant on a device without bf16 units is skipped with a line saying why, and listed as such),
 in the same run and on the same data (``<variant>+depth``: with the auxiliary depth head and its
 lidar targets, ``model.depth_head.enabled=true``; its loss curve includes the depth term):
   loop       ``ego3rt.train.loop.train`` with an iteration budget (loader, augmentation, targets,
@@ -137,7 +138,7 @@ def _curve(cfg, run_dir: str) -> dict[str, list[float]]:
 
 def _windows(losses: list[float], count: int) -> list[tuple[float, float]]:
     """(mean, standard error) of ``count`` consecutive windows of the curve."""
-    size = max(len(losses) // count, 1)
+    size = max(len(losses) // count, 2)  # a standard error needs two steps: a short curve has fewer windows
     out = []
     for i in range(count):
         part = losses[i * size:(i + 1) * size]
@@ -170,10 +171,10 @@ def main() -> int:
     torch.manual_seed(0)
 
     from ego3rt.config import load_run_config
-    from ego3rt.precision import cpu_bf16_features
+    from ego3rt.precision import bf16_supported, cpu_bf16_features
     from ego3rt.train.distributed import pick_device
 
-    rows, curves = [], {}
+    rows, curves, skipped = [], {}, []
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
         version = []
@@ -189,6 +190,11 @@ def main() -> int:
             precision, channels_last, extra = _variant(name)
             variant = [*base, *args.overrides, *extra, f"train.precision={precision}", f"train.channels_last={str(channels_last).lower()}"]
             cfg = load_run_config(args.config, [*variant, f"train.max_steps={args.skip + args.steps}"])
+            supported, missing = bf16_supported(pick_device(cfg.train.device))
+            if precision == "bf16" and not supported:  # measured where it can be, said where it cannot
+                skipped.append({"variant": name, "why": f"bf16 needs {missing}"})
+                print(f"skipped {name}: bf16 needs {missing}", flush=True)
+                continue
             first = _in_child(_reference, cfg, args.steps, args.skip)
             loop = _in_child(_loop, cfg, str(Path(tmp) / f"run-{name}"), args.skip)
             second = _in_child(_reference, cfg, args.steps, args.skip)
@@ -202,6 +208,9 @@ def main() -> int:
                 curve_cfg = load_run_config(args.config, [*variant, f"train.max_steps={args.curve_steps}"])
                 curves[name] = _in_child(_curve, curve_cfg, str(Path(tmp) / f"curve-{name}"))["loss"]
         device = pick_device(cfg.train.device)
+    if not rows:
+        print(f"error: --variants: none of {', '.join(variants)} can run here ({skipped[0]['why']})", file=sys.stderr)
+        return 2
     threads = torch.get_num_threads()
     baseline = rows[0]
     for row in rows:
@@ -209,7 +218,7 @@ def main() -> int:
         row["reference_speedup"] = row["reference_samples_per_s"] / baseline["reference_samples_per_s"]
         row["memory_ratio"] = row["peak_memory_mib"] / baseline["peak_memory_mib"]
     result = {"config": args.config, "device": str(device), "threads": threads, "batch_size": cfg.train.batch_size,
-              "cpu_bf16_features": list(cpu_bf16_features()), "steps": args.steps, "rows": rows,
+              "cpu_bf16_features": list(cpu_bf16_features()), "steps": args.steps, "rows": rows, "skipped": skipped,
               "memory_kind": "cuda max_memory_allocated" if device.type == "cuda" else "process peak RSS"}
     print(f"{'variant':<16}{'loop samples/s':>16}{'x ' + baseline['variant']:>10}{'fwd+bwd samples/s':>19}"
           f"{'x ' + baseline['variant']:>10}{'loop/ref':>10}{'peak MiB':>10}{'x mem':>8}")
@@ -221,16 +230,17 @@ def main() -> int:
     if curves:
         count = 5
         result["curves"] = {name: {"loss": losses, "windows": _windows(losses, count)} for name, losses in curves.items()}
-        print(f"\nloss over {args.curve_steps} steps, mean +- standard error per fifth of the run")
-        print(f"{'variant':<10}" + "".join(f"{f'steps {i + 1}/5':>20}" for i in range(count)))
+        shown = max(len(curve["windows"]) for curve in result["curves"].values())  # 5, fewer for a short curve
+        print(f"\nloss over {args.curve_steps} steps, mean +- standard error per window of the run")
+        print(f"{'variant':<10}" + "".join(f"{f'window {i + 1}/{shown}':>20}" for i in range(shown)))
         for name in curves:
             print(f"{name:<10}" + "".join(f"{f'{m:.3f} +- {e:.3f}':>20}" for m, e in result["curves"][name]["windows"]))
-        first = variants[0]
-        for name in variants[1:]:
+        first, *others = [row["variant"] for row in rows]
+        for name in others:
             (m0, e0), (m1, e1) = result["curves"][first]["windows"][-1], result["curves"][name]["windows"][-1]
             gap = abs(m1 - m0) / max((e0**2 + e1**2) ** 0.5, 1e-12)
             result["curves"][name]["last_window_gap_in_standard_errors"] = gap
-            print(f"{name} vs {first}, last fifth: {m1:.3f} vs {m0:.3f} ({gap:.1f} standard errors apart)")
+            print(f"{name} vs {first}, last window: {m1:.3f} vs {m0:.3f} ({gap:.1f} standard errors apart)")
     print(f"wrote {write_json(args.out, finite_json(result), indent=1)}")
     return 0
 

@@ -33,13 +33,19 @@ def test_bench_mvaa_compares_three_implementations_with_the_same_output(tmp_path
 
 @pytest.mark.slow
 def test_bench_train_runs_the_loop_with_workers(tmp_path: Path) -> None:
+    from ego3rt.precision import cpu_bf16_features
+
     out = tmp_path / "train.json"
-    printed = run("bench_train.py", "--world", "tiny", "--steps", "2", "--skip", "1", "--variants", "fp32,bf16-cl+depth",
+    # a CPU without bf16 units skips bf16-cl (said and listed) and compares the fp32 variants it can run
+    second, asked = ("bf16-cl+depth", "fp32,bf16-cl+depth") if cpu_bf16_features() else ("fp32-cl+depth", "fp32,fp32-cl+depth,bf16-cl")
+    printed = run("bench_train.py", "--world", "tiny", "--steps", "2", "--skip", "1", "--variants", asked,
                   "--curve-steps", "6", "--out", str(out))
     result = json.loads(out.read_text())
-    assert [row["variant"] for row in result["rows"]] == ["fp32", "bf16-cl+depth"]
+    assert [row["variant"] for row in result["rows"]] == ["fp32", second]
+    assert [row["variant"] for row in result["skipped"]] == ([] if cpu_bf16_features() else ["bf16-cl"])
+    assert cpu_bf16_features() or "skipped bf16-cl: bf16 needs a CPU with AMX-BF16 or AVX512-BF16" in printed
     assert all(row["loop_samples_per_s"] > 0 and row["reference_samples_per_s"] > 0 for row in result["rows"])
-    assert len(result["curves"]["bf16-cl+depth"]["loss"]) == 6 and "standard errors apart" in printed
+    assert len(result["curves"][second]["loss"]) == 6 and "standard errors apart" in printed
     bad = subprocess.run([sys.executable, str(BENCHMARKS / "bench_train.py"), "--variants", "fp32+nope"], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.startswith("error: --variants:")
 
