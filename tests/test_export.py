@@ -136,7 +136,9 @@ def test_compiled_training_step_matches_eager() -> None:
     compiled = torch.compile(wrapper, fullgraph=True)(*inputs)
     assert max_diff(compiled, eager) < 1e-3
     sum(o.square().mean() for o in compiled).backward()
-    assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+    # every parameter but the depth head's: an auxiliary training loss, not an output of the exported forward
+    without = {name for name, p in model.named_parameters() if p.requires_grad and p.grad is None}
+    assert without == {name for name, _ in model.named_parameters() if name.startswith("depth_head.")}
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
