@@ -190,8 +190,8 @@ def main() -> int:
             precision, channels_last, extra = _variant(name)
             variant = [*base, *args.overrides, *extra, f"train.precision={precision}", f"train.channels_last={str(channels_last).lower()}"]
             cfg = load_run_config(args.config, [*variant, f"train.max_steps={args.skip + args.steps}"])
-            supported, missing = bf16_supported(pick_device(cfg.train.device))
-            if precision == "bf16" and not supported:  # measured where it can be, said where it cannot
+            supported, missing = bf16_supported(pick_device(cfg.train.device)) if precision == "bf16" else (True, "")
+            if not supported:  # measured where it can be, said where it cannot
                 skipped.append({"variant": name, "why": f"bf16 needs {missing}"})
                 print(f"skipped {name}: bf16 needs {missing}", flush=True)
                 continue

@@ -8,6 +8,8 @@ import sys
 import threading
 import time
 
+from ego3rt import interrupts
+
 PARENT_POLL_S = 0.5
 
 
@@ -28,9 +30,7 @@ def init_forked_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)  # writing to a dead parent ends the worker quietly
-    from ego3rt import interrupts
-
-    interrupts.reset()
+    interrupts.reset()  # a signal the parent had seen is not this worker's
     parent = os.getppid()
     threading.Thread(target=_exit_when_orphaned, args=(parent,), name="ego3rt-parent-watch", daemon=True).start()
     torch = sys.modules.get("torch")  # a pool whose parent never imported torch has nothing to set

@@ -19,8 +19,7 @@ import signal
 import threading
 from types import FrameType
 
-_HANDLED = (signal.SIGINT, signal.SIGTERM)
-_DEFAULTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+_DEFAULTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}  # the signals handled
 _seen: int | None = None  # the first signal received since install()
 
 
@@ -39,8 +38,8 @@ def install() -> None:
     reset()
     if threading.current_thread() is not threading.main_thread():
         return
-    for signum in _HANDLED:
-        if signal.getsignal(signum) is _DEFAULTS[signum]:
+    for signum, default in _DEFAULTS.items():
+        if signal.getsignal(signum) is default:
             signal.signal(signum, _handler)
 
 

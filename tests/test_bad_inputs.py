@@ -23,6 +23,7 @@ import pytest
 
 from tests.bad_input_cases import CASES, ROOT, SLOW_CASES, SMALL, TEMPORARY, TRAIN, Case, Env, immutable, world_cwd
 from tests.fs_helpers import file_size_limit, unwritable
+from tests.processes import children, still_running
 
 
 # ----------------------------------------------------------------------------- machinery
@@ -147,11 +148,11 @@ def test_an_interrupt_is_one_line_and_leaves_no_temporary_files_or_workers(comma
     process = subprocess.Popen([sys.executable, "-m", "ego3rt", *argv], cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
                                stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 300
-    while not (started() and _children(process.pid)):  # synth's pool, train's loader worker
+    while not (started() and children(process.pid)):  # synth's pool, train's loader worker
         assert process.poll() is None, process.stderr.read()
         assert time.monotonic() < deadline
         time.sleep(0.05)
-    workers = _children(process.pid)
+    workers = children(process.pid)
     if how == "ctrl-c":
         os.killpg(process.pid, signal.SIGINT)
     else:
@@ -162,22 +163,4 @@ def test_an_interrupt_is_one_line_and_leaves_no_temporary_files_or_workers(comma
     assert not _temporary([str(p) for p in tmp_path.rglob("*")])
     if command == "synth":
         assert sorted(p.name for p in tmp_path.iterdir()) == []
-    deadline = time.monotonic() + 30
-    while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not [pid for pid in workers if _running(pid)], "workers outlived the command"
-
-
-def _children(pid: int) -> list[int]:
-    """The child processes of ``pid`` (Linux /proc; empty elsewhere)."""
-    found = []
-    for task in Path(f"/proc/{pid}/task").glob("*/children"):
-        found += [int(child) for child in task.read_text().split()]
-    return found
-
-
-def _running(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
+    assert not still_running(workers, 30), "workers outlived the command"

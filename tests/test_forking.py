@@ -7,13 +7,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
 
 from ego3rt.forking import PARENT_POLL_S, init_forked_worker
+from tests.processes import running, still_running
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,15 +54,6 @@ time.sleep(120)
 """
 
 
-def _alive(pid: int) -> bool:
-    """Running (not a zombie waiting for a reaper that a container's init may never be)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file() or "fork" not in multiprocessing.get_all_start_methods(),
                     reason="needs fork and /proc")
 def test_a_forked_worker_ends_at_once_and_silently_when_its_parent_is_killed(tmp_path) -> None:
@@ -73,13 +64,10 @@ def test_a_forked_worker_ends_at_once_and_silently_when_its_parent_is_killed(tmp
         parent = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT], stdout=subprocess.PIPE, stderr=err, text=True,
                                   cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         (worker,) = map(int, parent.stdout.readline().split())
-        assert _alive(worker)
+        assert running(worker)
         parent.kill()
         parent.wait(timeout=30)
-    deadline = time.monotonic() + 10 * PARENT_POLL_S + 5
-    while _alive(worker) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not _alive(worker), "the orphaned worker is still running"
+    assert not still_running([worker], 10 * PARENT_POLL_S + 5), "the orphaned worker is still running"
     assert stderr.read_text() == ""
 
 
@@ -102,3 +90,4 @@ def test_a_forked_worker_takes_sigterm_by_default(tmp_path) -> None:
 
 def _sigterm_disposition():
     return signal.getsignal(signal.SIGTERM)
+

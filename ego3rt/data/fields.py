@@ -22,25 +22,33 @@ def _numbers(value: Any, count: int, positive: bool = False) -> bool:
                     for v in value))
 
 
-def _count(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+def _xyz(value: Any) -> bool:
+    return _numbers(value, 3)
 
 
-def _timestamp(value: Any) -> bool:
+def _size(value: Any) -> bool:
+    return _numbers(value, 3, positive=True)
+
+
+def _integer(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+def _count(value: Any) -> bool:
+    return _integer(value) and value >= 0
+
+
+XYZ = (_xyz, "3 finite numbers, x y z in metres")
+TIMESTAMP = (_integer, "an integer, microseconds")
+COUNT = (_count, "an integer >= 0")
 # table -> (field, test, what was expected); a field that is absent is the devkit's concern (a KeyError it names)
 FIELDS: dict[str, tuple[tuple[str, Callable[[Any], bool], str], ...]] = {
-    "sample": (("timestamp", _timestamp, "an integer, microseconds"),),
-    "sample_data": (("timestamp", _timestamp, "an integer, microseconds"),),
-    "ego_pose": (("timestamp", _timestamp, "an integer, microseconds"),
-                 ("translation", lambda v: _numbers(v, 3), "3 finite numbers, x y z in metres")),
-    "calibrated_sensor": (("translation", lambda v: _numbers(v, 3), "3 finite numbers, x y z in metres"),),
-    "sample_annotation": (("translation", lambda v: _numbers(v, 3), "3 finite numbers, x y z in metres"),
-                          ("size", lambda v: _numbers(v, 3, positive=True), "3 finite numbers > 0, w l h in metres"),
-                          ("num_lidar_pts", _count, "an integer >= 0"),
-                          ("num_radar_pts", _count, "an integer >= 0")),
+    "sample": (("timestamp", *TIMESTAMP),),
+    "sample_data": (("timestamp", *TIMESTAMP),),
+    "ego_pose": (("timestamp", *TIMESTAMP), ("translation", *XYZ)),
+    "calibrated_sensor": (("translation", *XYZ),),
+    "sample_annotation": (("translation", *XYZ), ("size", _size, "3 finite numbers > 0, w l h in metres"),
+                          ("num_lidar_pts", *COUNT), ("num_radar_pts", *COUNT)),
 }
 
 
