@@ -1,7 +1,9 @@
-"""The set-up of every process that a multiprocessing pool forks (index building, synthetic scenes)."""
+"""The multiprocessing pools that ego3rt forks (index building, synthetic scenes), and their workers' set-up."""
 
 from __future__ import annotations
 
+import contextlib
+import multiprocessing
 import os
 import signal
 import sys
@@ -11,9 +13,30 @@ import time
 from ego3rt import interrupts
 
 PARENT_POLL_S = 0.5
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
-def init_forked_worker() -> None:
+@contextlib.contextmanager
+def forked_pool(workers: int):
+    """A fork-started ``multiprocessing.Pool`` of ``workers`` processes set up by :func:`init_forked_worker`.
+
+    Ctrl-C and SIGTERM are blocked while the pool forks: one that arrives mid-fork would otherwise
+    raise inside the interpreter's at-fork hooks (parent or child), where Python prints it as
+    "Exception ignored" with a traceback. Held back, it reaches the parent right after the pool
+    exists (and is ignored by the workers), so the command stops on the usual one line.
+    """
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        pool = multiprocessing.get_context("fork").Pool(workers, initializer=init_forked_worker, initargs=(mask,))
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        raise
+    with pool:  # a signal held back is raised by the unblocking, inside the block: the pool is terminated
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        yield pool
+
+
+def init_forked_worker(signal_mask: set[int] | None = None) -> None:
     """Run first in each forked pool worker.
 
     Ctrl-C reaches the whole process group: the main process stops the pool, the workers ignore it
@@ -31,6 +54,8 @@ def init_forked_worker() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)  # writing to a dead parent ends the worker quietly
     interrupts.reset()  # a signal the parent had seen is not this worker's
+    if signal_mask is not None:  # the mask of the thread that made the pool (forked_pool blocked the stop signals)
+        signal.pthread_sigmask(signal.SIG_SETMASK, signal_mask)
     parent = os.getppid()
     threading.Thread(target=_exit_when_orphaned, args=(parent,), name="ego3rt-parent-watch", daemon=True).start()
     torch = sys.modules.get("torch")  # a pool whose parent never imported torch has nothing to set

@@ -91,3 +91,31 @@ def test_a_forked_worker_takes_sigterm_by_default(tmp_path) -> None:
 def _sigterm_disposition():
     return signal.getsignal(signal.SIGTERM)
 
+
+_MID_FORK_SCRIPT = """
+import os, signal, sys
+from ego3rt import interrupts
+from ego3rt.forking import forked_pool
+
+interrupts.install()
+sent = []
+def interrupt_once():  # Ctrl-C exactly while the pool forks (the parent's at-fork hook)
+    if not sent:
+        sent.append(1)
+        os.kill(os.getpid(), signal.SIGINT)
+os.register_at_fork(after_in_parent=interrupt_once)
+try:
+    with forked_pool(2) as pool:
+        print("pool ran", pool.map(abs, [-1, -2]), flush=True)
+except KeyboardInterrupt:
+    print("stopped in the block", len(__import__("multiprocessing").active_children()), flush=True)
+"""
+
+
+@pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="no fork on this platform")
+def test_a_ctrl_c_while_the_pool_forks_stops_the_block_without_a_traceback() -> None:
+    """Unblocked, the signal would be raised inside the at-fork hook, printed as "Exception ignored" and
+    lost to the code (the pool would run on)."""
+    done = subprocess.run([sys.executable, "-c", _MID_FORK_SCRIPT], capture_output=True, text=True, timeout=120,
+                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert (done.returncode, done.stdout, done.stderr) == (0, "stopped in the block 0\n", "")

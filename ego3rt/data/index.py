@@ -39,7 +39,7 @@ from ego3rt.data.maps import map_targets
 from ego3rt.data.records import sample_record
 from ego3rt.data.tables import map_folder, open_map, open_nuscenes, split_scenes, table_files
 from ego3rt.errors import UserError
-from ego3rt.forking import init_forked_worker
+from ego3rt.forking import forked_pool
 from ego3rt.interrupts import raise_if_interrupted
 from ego3rt.outputs import remove_dead_temporaries
 
@@ -209,7 +209,7 @@ def _index_samples(tokens: list[str], workers: int, desc: str, **state: Any):
         gc.collect()
         gc.freeze()
         try:
-            with multiprocessing.get_context("fork").Pool(workers, initializer=init_forked_worker) as pool:
+            with forked_pool(workers) as pool:
                 for status, value, packed in tqdm(pool.imap(_index_one, tokens, chunksize=8), **progress):
                     yield status, _tensors(value) if status == "ok" else value, packed
         finally:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from ego3rt.forking import init_forked_worker
+from ego3rt.forking import forked_pool
 from ego3rt.interrupts import raise_if_interrupted
 from ego3rt.outputs import os_refusal
 from ego3rt.synth.config import SynthConfig
@@ -164,7 +164,7 @@ def _scenes_in_parallel(world: SynthWorld, root: Path, cal_tokens: dict[str, str
         if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
             yield from map(_scene_job, range(world.cfg.scenes))
             return
-        with multiprocessing.get_context("fork").Pool(workers, initializer=init_forked_worker) as pool:
+        with forked_pool(workers) as pool:
             yield from pool.imap(_scene_job, range(world.cfg.scenes))
     finally:
         _FORKED = None
