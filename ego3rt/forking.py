@@ -1,4 +1,5 @@
-"""The multiprocessing pools that ego3rt forks (index building, synthetic scenes), and their workers' set-up."""
+"""The processes ego3rt forks: multiprocessing pools (index building, synthetic scenes) and their workers'
+set-up, and the SIGTERM of DataLoader workers."""
 
 from __future__ import annotations
 
@@ -68,3 +69,16 @@ def _exit_when_orphaned(parent: int) -> None:
     while os.getppid() == parent:
         time.sleep(PARENT_POLL_S)
     os._exit(1)
+
+
+def exit_quietly_on_sigterm() -> None:
+    """In a DataLoader worker: end at once with status 0 on SIGTERM, whoever sent it.
+
+    PyTorch's worker handler does so only for a SIGTERM from the main process; one sent to the whole
+    process group (``kill -TERM -PGID``, ``timeout``, a scheduler stopping a job) kills the worker by
+    the signal, and the main process, stopping on the same signal, then prints "Exception ignored ...
+    DataLoader worker is killed by signal: Terminated" with a traceback from the iterator's
+    ``__del__``. A worker that ends alone (the main process still running) is still noticed there: the
+    main process raises when its next batch does not come.
+    """
+    signal.signal(signal.SIGTERM, lambda signum, frame: os._exit(0))

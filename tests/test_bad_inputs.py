@@ -131,11 +131,12 @@ def test_bad_input_found_while_running_is_one_line_and_nothing_lost(case: Case, 
 # synth is slow-marked: on a loaded machine synth twice finished with exit 0 after the SIGINT. Not
 # reproduced since (20 tries, idle and loaded); a KeyboardInterrupt swallowed by Python (raised in a
 # __del__ or a finalizer) would do it, and ego3rt.interrupts now stops the commit after one (tests/test_interrupts.py).
-@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm", "sigterm-group"])
 @pytest.mark.parametrize("command", [pytest.param("synth", marks=pytest.mark.slow), pytest.param("train", marks=pytest.mark.slow)])
 def test_an_interrupt_is_one_line_and_leaves_no_temporary_files_or_workers(command: str, how: str, shared, tmp_path: Path) -> None:
     """ctrl-c: SIGINT to the whole process group, as a terminal sends it (the workers get it too), exit 130.
-    sigterm: SIGTERM to the main process only, as `kill PID` or a batch scheduler's time limit sends it, exit 143."""
+    sigterm: SIGTERM to the main process only, as `kill PID` sends it, exit 143.
+    sigterm-group: SIGTERM to the whole group, as `timeout`, `kill -TERM -PGID` or a scheduler stopping a job does."""
     world, _, cache = shared
     if command == "synth":
         argv = ["synth", "--preset", "tiny", "--out", str(tmp_path / "w"), "--scenes", "40", "--set", "workers=2"]  # long enough to be interrupted mid-way
@@ -155,6 +156,8 @@ def test_an_interrupt_is_one_line_and_leaves_no_temporary_files_or_workers(comma
     workers = children(process.pid)
     if how == "ctrl-c":
         os.killpg(process.pid, signal.SIGINT)
+    elif how == "sigterm-group":
+        os.killpg(process.pid, signal.SIGTERM)
     else:
         os.kill(process.pid, signal.SIGTERM)
     _, err = process.communicate(timeout=120)

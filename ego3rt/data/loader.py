@@ -21,10 +21,13 @@ from ego3rt.data.batch import collate
 from ego3rt.data.dataset import NuScenesDataset
 from ego3rt.data.worker_errors import ReportingLoader, WorkerSafe, collate_or_failure
 from ego3rt.errors import UserError
+from ego3rt.forking import exit_quietly_on_sigterm
 
 
-def seed_worker(worker_id: int) -> None:
-    """Seed Python's and NumPy's generators from the worker's torch seed (base seed + worker id)."""
+def init_worker(worker_id: int) -> None:
+    """Seed Python's and NumPy's generators from the worker's torch seed (base seed + worker id); a
+    SIGTERM ends the worker quietly (:func:`ego3rt.forking.exit_quietly_on_sigterm`)."""
+    exit_quietly_on_sigterm()
     seed = torch.initial_seed() % 2**32
     random.seed(seed)
     np.random.seed(seed)
@@ -139,7 +142,7 @@ def build_loader(cfg, split: str, train: bool, batch_size: int, workers: int = 0
         collate_fn=collate_or_failure(collate),
         pin_memory=torch.cuda.is_available(),
         drop_last=train,
-        worker_init_fn=seed_worker,
+        worker_init_fn=init_worker,
         generator=generator,
         persistent_workers=workers > 0,
     )
