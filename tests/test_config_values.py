@@ -20,6 +20,8 @@ BAD = [
     ("model.backbone.out_indices=[4, 2]", "model.backbone.out_indices", "increasing stage numbers, got [4, 2]"),
     ("model.decoder.max_views=3", "model.decoder.max_views", "at least the 6 cameras of data.cameras, got 3"),
     ("model.eyes.height=.nan", "model.eyes.height", "a finite number, got nan"),
+    ("model.eyes.heights=[0, 0.8, 1.6]", "model.eyes.heights", "at most model.decoder.mvaa_points = 2 heights (one per sampling point), got 3"),
+    ("model.eyes.heights=[0, .inf]", "model.eyes.heights[1]", "a finite number, got inf"),
     ("train.weight_decay=-1", "train.weight_decay", "a number >= 0, got -1.0"),
     ("train.grad_clip=-3", "train.grad_clip", "a number >= 0, got -3.0"),
     ("train.lr=inf", "train.lr", "a finite number, got inf"),

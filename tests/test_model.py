@@ -91,7 +91,8 @@ def test_tiny_every_parameter_learns() -> None:
     ("model.decoder.adaptive_offsets=false",),
     ("model.decoder.polar_attention=false",),
     ("model.decoder.sparse=false",),
-], ids=["rect-grid", "fixed-offsets", "no-polar-attention", "dense-mvaa"])
+    ("model.eyes.heights=[0.0, 1.6]",),
+], ids=["rect-grid", "fixed-offsets", "no-polar-attention", "dense-mvaa", "pillar-heights"])
 def test_tiny_ablations_learn(overrides) -> None:
     images, cameras = two_samples()
     model = tiny(*overrides)
@@ -112,6 +113,21 @@ def test_sparse_and_dense_models_agree() -> None:
         dense.load_state_dict(model.state_dict())
         a, b = model(images, cameras), dense(images, cameras)
     assert torch.allclose(a.polar, b.polar, atol=1e-4)
+
+
+def test_a_pillar_of_one_height_is_the_eyes_at_that_height() -> None:
+    images, cameras = two_samples()
+    model = tiny("model.eyes.height=0.3").eval()
+    pillar = tiny("model.eyes.heights=[0.3]").eval()
+    pillar.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        assert torch.equal(model(images, cameras).polar, pillar(images, cameras).polar)
+        two = tiny("model.eyes.heights=[0.3, 2.0]").eval()
+        two.load_state_dict(model.state_dict())
+        for layer in two.decoder.layers:  # leave the zero init so that the sampling points really differ
+            layer.mvaa.sampling_offsets.weight.normal_(0, 0.5)
+            layer.mvaa.attention_weights.weight.normal_(0, 0.5)
+        assert not torch.allclose(two(images, cameras).polar, model(images, cameras).polar, atol=1e-3)
 
 
 def test_checkpointed_layers_give_the_same_outputs_and_gradients() -> None:

@@ -165,3 +165,30 @@ def test_trace_back_visibility_on_the_real_rig() -> None:
     _, visible, attend = trace_back(eyes, replace(cameras, valid=valid))
     assert attend[0, :, 1].tolist() == [i != 3 for i in range(6)]  # ...but never to a padding camera
     assert torch.isfinite(reference).all() and (reference >= -2).all() and (reference <= 3).all()
+
+
+def test_trace_back_of_a_pillar_is_each_height_traced_and_visible_at_any() -> None:
+    from ego3rt.geometry.camera_rig import CameraRig
+    from ego3rt.geometry.rig_file import load_rig
+    from ego3rt.model.tracing import trace_back
+
+    rig = load_rig().resized(160, 90)
+    k = torch.tensor([c.intrinsic for c in rig.cameras], dtype=torch.float32)[None]
+    e = torch.stack([c.ego_from_sensor() for c in rig.cameras]).float()[None]
+    cameras = CameraRig(k, e, (96, 160), torch.ones(1, 6, dtype=torch.bool))
+    front = [c.channel for c in rig.cameras].index("CAM_FRONT")
+    xy = torch.tensor([[20.0, 0.0], [3.0, 0.0], [-30.0, 5.0]])  # ahead; so near ahead that only the ground is seen; behind
+    heights = torch.tensor([0.0, 0.8, 40.0])
+    pillar = torch.cat([xy[:, None].expand(-1, 3, -1), heights[None, :, None].expand(3, -1, -1)], -1)  # q z 3
+    reference, visible, attend = trace_back(pillar, cameras)
+    assert reference.shape == (1, 6, 3, 3, 2)
+    for z in range(3):
+        one, seen, _ = trace_back(pillar[:, z], cameras)
+        assert torch.equal(reference[:, :, :, z], one)
+        assert not (seen & ~visible).any()  # visible at a height: visible
+    assert visible[0, front, 0] and not trace_back(pillar[:, 2], cameras)[1][0, front, 0]  # 40 m up: out of view
+    v_ground, v_eye = reference[0, front, 0, :2, 1] * 96
+    f, cy, camera_height = float(k[0, front, 1, 1]), float(k[0, front, 1, 2]), float(e[0, front, 2, 3])
+    assert abs(float(v_ground) - (cy + f * camera_height / (20 - float(e[0, front, 0, 3])))) < 2.0  # the ground lies lower (the rig pitches slightly)
+    assert float(v_ground) > float(v_eye)
+    assert torch.equal(attend, visible | ~visible.any(1, keepdim=True))

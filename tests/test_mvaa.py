@@ -50,23 +50,26 @@ def mvaa_loop(m: MVAA, query, reference, attend, features) -> torch.Tensor:
                         value = value[hi * ch:(hi + 1) * ch]
                         w_l, h_l = f.shape[-1], f.shape[-2]
                         for k in range(K):
-                            x = reference[bi, t, qi, 0] + offsets[t, hi, l, k, 0] / w_l
-                            yy = reference[bi, t, qi, 1] + offsets[t, hi, l, k, 1] / h_l
+                            # one reference per eye and view, or one per height: point k at height k % Z
+                            ref = reference[bi, t, qi] if reference.dim() == 4 else reference[bi, t, qi, k % reference.shape[3]]
+                            x = ref[0] + offsets[t, hi, l, k, 0] / w_l
+                            yy = ref[1] + offsets[t, hi, l, k, 1] / h_l
                             acc = acc + a[idx] * bilinear_loop(value, float(x), float(yy))
                             idx += 1
                 out[bi, qi, hi * ch:(hi + 1) * ch] = acc
     return out @ m.output_proj.weight.T + m.output_proj.bias
 
 
-def make_case(dtype=torch.float32, adaptive=True, seed=0):
+def make_case(dtype=torch.float32, adaptive=True, seed=0, heights=None, points=2):
+    """heights None: a reference (B, N, Q, 2) per eye and view; Z: (B, N, Q, Z, 2), one per height."""
     g = torch.Generator().manual_seed(seed)
     b, q, n, c = 2, 5, 3, 8
-    m = MVAA(c, heads=2, views=4, scales=2, points=2, adaptive_offsets=adaptive).to(dtype)
+    m = MVAA(c, heads=2, views=4, scales=2, points=points, adaptive_offsets=adaptive).to(dtype)
     with torch.no_grad():  # leave the zero init so that offsets and weights depend on the eye
         for p in m.parameters():
             p.add_(torch.randn(p.shape, generator=g, dtype=dtype) * 0.5)
     query = torch.randn(b, q, c, generator=g, dtype=dtype)
-    reference = torch.rand(b, n, q, 2, generator=g, dtype=dtype) * 1.2 - 0.1
+    reference = torch.rand(b, n, q, *([heights] if heights else []), 2, generator=g, dtype=dtype) * 1.2 - 0.1
     attend = torch.zeros(b, n, q, dtype=torch.bool)
     attend[0, 0, 0] = True                     # one view
     attend[0, 1, 1] = attend[0, 2, 1] = True   # two views
@@ -87,6 +90,32 @@ def test_sparse_equals_dense_equals_loop(adaptive: bool) -> None:
         loop = mvaa_loop(m, query, reference, attend, features)
     assert torch.allclose(sparse, dense, atol=1e-5), (sparse - dense).abs().max()
     assert torch.allclose(sparse, loop, atol=1e-5), (sparse - loop).abs().max()
+
+
+@pytest.mark.parametrize("heights, points", [(2, 3), (3, 3), (1, 2)])
+def test_references_at_several_heights_sparse_equals_dense_equals_static_equals_loop(heights: int, points: int) -> None:
+    m, query, reference, attend, features = make_case(heights=heights, points=points, seed=3)
+    sparse = m(query, reference, attend, features)
+    dense = m(query, reference, attend, features, dense=True)
+    static = m.output_proj(m._static(query, reference, attend, features))
+    with torch.no_grad():
+        loop = mvaa_loop(m, query, reference, attend, features)
+    for other in (dense, static, loop):
+        assert torch.allclose(sparse, other, atol=1e-5), (sparse - other).abs().max()
+
+
+def test_one_height_is_the_reference_per_eye_and_the_heights_matter() -> None:
+    m, query, reference, attend, features = make_case(heights=2, points=2, seed=4)
+    one = m(query, reference[:, :, :, 0], attend, features)
+    assert torch.allclose(m(query, reference[:, :, :, :1], attend, features), one, atol=1e-6)
+    assert torch.allclose(m(query, reference[:, :, :, [0, 0]], attend, features), one, atol=1e-6)
+    assert not torch.allclose(m(query, reference, attend, features), one, atol=1e-3)  # point 1 reads height 1
+
+
+def test_more_heights_than_points_is_refused() -> None:
+    m, query, reference, attend, features = make_case(heights=3, points=2)
+    with pytest.raises(ValueError, match="1 to 2 heights"):
+        m(query, reference, attend, features)
 
 
 def test_sparse_gradients_equal_dense() -> None:

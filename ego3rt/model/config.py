@@ -5,6 +5,7 @@ Deliberate differences from the authors' code are marked "ours:" below.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -68,6 +69,10 @@ class EyesConfig:
     rings: int = 80
     rays: int = 256
     height: float = 0.8  # metres above the ground (the authors' z = -1.0 m in the lidar frame)
+    # Ours, not the paper's (BEVFormer's pillar): each eye's MVAA points around its projections at
+    # several heights, point k of every view, scale and head at heights[k % len(heights)] (at most
+    # decoder.mvaa_points of them). Empty: every point around the projection at ``height`` (the paper).
+    heights: tuple[float, ...] = ()
     # "learned": the position embedding is one learned vector per eye (the authors'); "learned+sine"
     # (ours) adds a learned linear map of a sine encoding of each eye's (x, y): every eye's gradient
     # then also trains what all eyes share, so geometry is learned in far fewer steps.
@@ -76,6 +81,8 @@ class EyesConfig:
     def __post_init__(self) -> None:
         if self.rings < 2 or self.rays < 2:
             raise ValueError(f"model.eyes: expected rings and rays >= 2, got {self.rings} x {self.rays}")
+        if any(not math.isfinite(h) for h in self.heights):
+            raise ValueError(f"model.eyes.heights: expected finite numbers, got {list(self.heights)}")
 
 
 @dataclass(frozen=True)
@@ -224,6 +231,9 @@ class ModelConfig:
         divides("model.image_encoder.heads", self.image_encoder.heads, "model.embed_dim", self.embed_dim)
         divides("model.decoder.self_heads", self.decoder.self_heads, "model.embed_dim", self.embed_dim)
         divides("model.decoder.mvaa_heads", self.decoder.mvaa_heads, "model.embed_dim", self.embed_dim)
+        if len(self.eyes.heights) > self.decoder.mvaa_points:
+            raise ValueError(f"model.eyes.heights: expected at most model.decoder.mvaa_points = {self.decoder.mvaa_points} "
+                             f"heights (one per sampling point), got {len(self.eyes.heights)}")
         if self.eyes.layout == "rect" and self.decoder.polar_attention:
             raise ValueError("model.decoder.polar_attention: needs model.eyes.layout 'polar' (set it false for 'rect')")
         if self.depth_head.enabled and self.depth_head.level >= len(self.backbone.out_indices):

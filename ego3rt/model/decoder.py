@@ -56,7 +56,7 @@ class DecoderLayer(nn.Module):
 
     def forward(self, x: Tensor, pos: Tensor, grid_reference: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
         """x (B, Q, C) eyes, Q = R*S in [i, c] order; pos (Q, C); grid_reference (B, Q, 2) unit (x=ray, y=ring)
-        of every eye on its own grid; reference (B, N, Q, 2), attend (B, N, Q) from tracing; features L x (B, N, C, H_l, W_l)."""
+        of every eye on its own grid; reference (B, N, Q, 2) or (B, N, Q, Z, 2), attend (B, N, Q) from tracing; features L x (B, N, C, H_l, W_l)."""
         b, q, c = x.shape
         r, s = self.grid_shape
         y = self.norm_self(x)
@@ -87,7 +87,7 @@ class BackTracingDecoder(nn.Module):
         self.register_buffer("grid_reference", torch.stack([xx, yy], -1).reshape(-1, 2), persistent=False)
 
     def forward(self, content: Tensor, pos: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
-        """content, pos (Q, C); reference (B, N, Q, 2); attend (B, N, Q) -> eyes (B, Q, C)."""
+        """content, pos (Q, C); reference (B, N, Q, 2) or (B, N, Q, Z, 2); attend (B, N, Q) -> eyes (B, Q, C)."""
         b = attend.shape[0]
         x = content[None].expand(b, -1, -1)
         grid_reference = self.grid_reference[None].expand(b, -1, -1).to(x.dtype)

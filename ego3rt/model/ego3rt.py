@@ -88,7 +88,7 @@ class Ego3RT(nn.Module):
         """The eyes traced back into the cameras and decoded: image features L x (B, N, C, h_l, w_l)
         -> eye features (B, C, R, S) (polar [ring, ray], or the rect ablation's rows x columns)."""
         with full_precision(cameras.valid.device):  # geometry in fp32, also under autocast
-            reference, _, attend = trace_back(self.eyes.positions, cameras)     # b n q 2, b n q
+            reference, _, attend = trace_back(self.eyes.traced, cameras)        # b n q (z) 2, b n q
         content, pos = self.eyes.content_and_position()                         # q c, q c
         eyes = self.decoder(content, pos, reference, attend, features)          # b q c
         return at_least_fp32(eyes.transpose(1, 2).unflatten(2, self.eyes.shape))

@@ -25,7 +25,8 @@ def sine_encoding(xy: Tensor, frequencies: int) -> Tensor:
 
 
 class ImaginaryEyes(nn.Module):
-    """positions (R*S, 3) buffer; embedding (R*S, 2C) learned: content (first C) + position (last C)."""
+    """positions (R*S, 3) buffer, at ``height``; pillar (R*S, Z, 3) the same at each of the Z ``heights``
+    (None without); embedding (R*S, 2C) learned: content (first C) + position (last C)."""
 
     def __init__(self, cfg: EyesConfig, bev: BevGrid, rho_max: float, dim: int) -> None:
         super().__init__()
@@ -41,12 +42,22 @@ class ImaginaryEyes(nn.Module):
             yy, xx = torch.meshgrid(ys, xs, indexing="ij")
             positions = torch.stack([xx, yy, torch.full_like(xx, cfg.height)], -1)
         self.register_buffer("positions", positions.reshape(-1, 3), persistent=False)
+        pillar = None
+        if cfg.heights:
+            pillar = self.positions[:, None].repeat(1, len(cfg.heights), 1)
+            pillar[..., 2] = torch.tensor(cfg.heights, dtype=torch.float32)
+        self.register_buffer("pillar", pillar, persistent=False)
         self.embedding = nn.Parameter(torch.empty(cfg.rings * cfg.rays, 2 * dim).normal_())
         self.dim = dim
         self.geometry = None
         if cfg.position == "learned+sine":
             self.register_buffer("sine", sine_encoding(self.positions[:, :2] / rho_max, 8), persistent=False)  # q 32
             self.geometry = nn.Linear(self.sine.shape[1], dim)
+
+    @property
+    def traced(self) -> Tensor:
+        """What is traced back into the cameras: (Q, 3) positions, or (Q, Z, 3) the pillar of heights."""
+        return self.positions if self.pillar is None else self.pillar
 
     @property
     def wraps(self) -> bool:

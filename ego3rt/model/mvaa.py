@@ -95,12 +95,23 @@ class MVAA(nn.Module):
     def _sizes(self, features: list[Tensor], like: Tensor) -> Tensor:
         return torch.tensor([[f.shape[-1], f.shape[-2]] for f in features], dtype=at_least_fp32(like).dtype, device=like.device)  # l 2
 
+    def _per_point(self, reference: Tensor) -> Tensor:
+        """(..., Z, 2) references at Z heights -> (..., K, 2), point k around height k % Z
+        (Z = 1: returned as it is, the same reference for every point)."""
+        z = reference.shape[-2]
+        if z == 1:
+            return reference
+        return reference[..., torch.arange(self.points, device=reference.device) % z, :]
+
     def _check(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> None:
         b, q, _ = query.shape
         n = attend.shape[1]
-        if attend.shape != (b, n, q) or reference.shape != (b, n, q, 2):
-            raise ValueError(f"reference/attend: expected ({b}, N, {q}, 2) and ({b}, N, {q}), "
+        heights = reference.shape[3] if reference.dim() == 5 else None
+        if attend.shape != (b, n, q) or reference.shape not in ((b, n, q, 2), (b, n, q, heights, 2)):
+            raise ValueError(f"reference/attend: expected ({b}, N, {q}, 2) or ({b}, N, {q}, Z, 2), and ({b}, N, {q}), "
                              f"got {tuple(reference.shape)} and {tuple(attend.shape)}")
+        if heights is not None and not 1 <= heights <= self.points:
+            raise ValueError(f"reference: expected 1 to {self.points} heights (one per sampling point), got {heights}")
         if n > self.views:
             raise ValueError(f"attend: at most {self.views} cameras (model.decoder.max_views), got {n}")
         if len(features) != self.scales or any(f.shape[:3] != (b, n, self.dim) for f in features):
@@ -109,7 +120,8 @@ class MVAA(nn.Module):
     # ---- forward --------------------------------------------------------------------------
     def forward(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], dense: bool = False) -> Tensor:
         """query (B, Q, C) eye features (+ position); reference (B, N, Q, 2) unit image coordinates of
-        each eye's projection; attend (B, N, Q) bool, the views each eye attends to (at least one per
+        each eye's projection, or (B, N, Q, Z, 2) of its projections at Z heights (sampling point k
+        around height k % Z); attend (B, N, Q) bool, the views each eye attends to (at least one per
         eye); features: L maps (B, N, C, H_l, W_l). returns (B, Q, C)."""
         self._check(query, reference, attend, features)
         if dense:
@@ -132,11 +144,13 @@ class MVAA(nn.Module):
         return weights.view(b, q, h, n, l, k).permute(0, 1, 3, 2, 4, 5)
 
     def dense_locations(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
-        """(B, Q, N, heads, L, K, 2) unit sampling locations of every eye in every view."""
+        """(B, Q, N, heads, L, K, 2) unit sampling locations of every eye in every view; reference as :meth:`forward`."""
+        if reference.dim() == 4:
+            reference = reference[:, :, :, None]  # b n q 1 2
         b, q, _ = query.shape
         n = attend.shape[1]
         offsets = self._offsets(query)[:, :, :n].reshape(b, q, n, self.heads, self.scales, self.points, 2)
-        ref = reference.permute(0, 2, 1, 3)[:, :, :, None, None, None, :]  # b q n 1 1 1 2
+        ref = self._per_point(reference).permute(0, 2, 1, 3, 4)[:, :, :, None, None]  # b q n 1 1 k|1 2
         return at_least_fp32(ref) + at_least_fp32(offsets) / self._sizes(features, query)[:, None, :]
 
     def _dense(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
@@ -193,9 +207,11 @@ class MVAA(nn.Module):
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points
         pairs = self.pairs(attend)  # p 3 (b n q), sorted by camera (n, b)
+        if reference.dim() == 4:
+            reference = reference[:, :, :, None]  # b n q 1 2
         offsets = self._per_view(self._offsets, query, pairs, n)  # p (h l k 2)
-        ref = reference[pairs[:, 0], pairs[:, 1], pairs[:, 2]]  # p 2
-        locations = at_least_fp32(ref)[:, None, None, None] + at_least_fp32(offsets).view(-1, h, l, k, 2) / self._sizes(features, query)[:, None]  # p h l k 2
+        ref = self._per_point(reference[pairs[:, 0], pairs[:, 1], pairs[:, 2]])  # p k|1 2
+        locations = at_least_fp32(ref)[:, None, None] + at_least_fp32(offsets).view(-1, h, l, k, 2) / self._sizes(features, query)[:, None]  # p h l k 2
         weights = self.sparse_weights(query, pairs, n)  # p h l k
         # Each camera's pairs read that camera's maps, projected and sampled one camera at a time.
         counts = torch.bincount(pairs[:, 1] * b + pairs[:, 0], minlength=b * n).tolist()  # groups in (n, b) order
