@@ -7,7 +7,10 @@ model:
   embed_dim: 64
   backbone: {name: resnet18, dcn_stages: [], caffe_stride: false, frozen_stages: -1, norm_eval: false}
   image_encoder: {num_layers: 1, heads: 4, points: 2, ffn_dim: 128, dropout: 0.0}
-  eyes: {rings: 20, rays: 64, height: 0.8}
+  # ours, not the paper's 0.8 m: eyes on the ground. At 352x198 an eye's projection then moves twice as
+  # far down the image per metre of distance (the front camera stands 1.5 m up), and a ground eye in front
+  # of a far car sees road, so the car's ground-contact row tells its distance (README "Eyes on the ground").
+  eyes: {rings: 20, rays: 64, height: 0.0}
   decoder:
     num_layers: 2
     self_heads: 2
