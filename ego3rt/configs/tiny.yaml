@@ -27,7 +27,7 @@ model:
   attr_head: false
   seg_head: true
   # ours, not the paper's: an auxiliary depth classifier on the stride-8 image features, trained from the
-  # lidar key frames (training only; README "Depth supervision"). The demo's 15 epochs, one seed, fp32:
+  # lidar key frames (training only; README "Depth supervision"). The demo's 15 epochs, one seed, fp32, eyes at 0.8 m:
   # mAP / NDS 0.211 / 0.317 -> 0.227 / 0.321 on synth_val, 0.240 / 0.329 -> 0.269 / 0.351 on a second world.
   depth_head: {enabled: true}
 
@@ -38,7 +38,7 @@ data:
   val_split: synth_val
 
 # From scratch on the CPU: a short warm-up, a higher lr, and the backbone at the full lr
-# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps): 14-16 minutes on 2 cores in bf16 (AMX), so that `make demo` fits 20 minutes with the venv.
+# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps): 15.6 min on 2 cores in bf16 (AVX512-BF16, no AMX; `make demo` 18.6 min with the venv).
 train:
   mode: joint
   epochs: 15
