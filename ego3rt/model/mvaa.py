@@ -96,8 +96,10 @@ class MVAA(nn.Module):
         return torch.tensor([[f.shape[-1], f.shape[-2]] for f in features], dtype=at_least_fp32(like).dtype, device=like.device)  # l 2
 
     def _per_point(self, reference: Tensor) -> Tensor:
-        """(..., Z, 2) references at Z heights -> (..., K, 2), point k around height k % Z
-        (Z = 1: returned as it is, the same reference for every point)."""
+        """reference (B, N, Q, 2) or (B, N, Q, Z, 2) -> (B, N, Q, K, 2), point k around height k % Z,
+        or (B, N, Q, 1, 2) for one height (the same reference for every point)."""
+        if reference.dim() == 4:
+            return reference[:, :, :, None]
         z = reference.shape[-2]
         if z == 1:
             return reference
@@ -145,8 +147,6 @@ class MVAA(nn.Module):
 
     def dense_locations(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
         """(B, Q, N, heads, L, K, 2) unit sampling locations of every eye in every view; reference as :meth:`forward`."""
-        if reference.dim() == 4:
-            reference = reference[:, :, :, None]  # b n q 1 2
         b, q, _ = query.shape
         n = attend.shape[1]
         offsets = self._offsets(query)[:, :, :n].reshape(b, q, n, self.heads, self.scales, self.points, 2)
@@ -207,10 +207,8 @@ class MVAA(nn.Module):
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points
         pairs = self.pairs(attend)  # p 3 (b n q), sorted by camera (n, b)
-        if reference.dim() == 4:
-            reference = reference[:, :, :, None]  # b n q 1 2
         offsets = self._per_view(self._offsets, query, pairs, n)  # p (h l k 2)
-        ref = self._per_point(reference[pairs[:, 0], pairs[:, 1], pairs[:, 2]])  # p k|1 2
+        ref = self._per_point(reference)[pairs[:, 0], pairs[:, 1], pairs[:, 2]]  # p k|1 2
         locations = at_least_fp32(ref)[:, None, None] + at_least_fp32(offsets).view(-1, h, l, k, 2) / self._sizes(features, query)[:, None]  # p h l k 2
         weights = self.sparse_weights(query, pairs, n)  # p h l k
         # Each camera's pairs read that camera's maps, projected and sampled one camera at a time.
