@@ -1,4 +1,4 @@
-"""`ego3rt train` killed with SIGKILL mid-run, then `--resume`: bit-identical to the uninterrupted run, for 0, 1 and 2 workers.
+"""`ego3rt train` killed with SIGKILL mid-run, then `--resume`: bit-identical to the uninterrupted run, for 0, 1 and 2 workers, in fp32 and (on a CPU with bf16 units) bf16.
 
 A synthetic world with 5 training samples, batch 2 (2 steps per epoch, one sample left out, so
 the shuffle matters), 6 steps over 3 epochs, random crops, photometric distortion and the BEV
@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from ego3rt.precision import cpu_bf16_features
 from ego3rt.train.checkpoint import load_checkpoint
 from tests.train_helpers import start_until_checkpoint
 
@@ -57,9 +58,9 @@ def _train(world: Path, out: Path, workers: int, *extra: str) -> None:
     assert done.returncode == 0, done.stderr[-3000:]
 
 
-def _kill_after_step(world: Path, out: Path, workers: int, step: int) -> None:
+def _kill_after_step(world: Path, out: Path, workers: int, step: int, *extra: str) -> None:
     """Start training and SIGKILL the whole process group once checkpoint ``step`` is complete."""
-    process = start_until_checkpoint(_command(world, out, workers), _env(), out, step, timeout=600)
+    process = start_until_checkpoint(_command(world, out, workers, *extra), _env(), out, step, timeout=600)
     os.killpg(process.pid, signal.SIGKILL)  # the loader workers too, as when a machine goes down
     process.wait()
     process.stderr.close()
@@ -104,3 +105,18 @@ def test_sigkill_then_resume_is_bit_identical(world: Path, straight, tmp_path: P
     _train(world, run, workers, "--resume")
     assert _identical(straight[0], _tensors(run)) == []
     assert not list((run / "checkpoints").glob(".tmp-*"))
+
+
+@pytest.mark.skipif(not cpu_bf16_features(), reason="this CPU has no bf16 units (precision auto is fp32 here)")
+def test_bf16_is_bit_identical_for_any_workers_and_after_a_sigkill(world: Path, straight, tmp_path: Path) -> None:
+    """bf16, the default on a CPU with bf16 units: at a fixed thread count, reproducible like fp32."""
+    bf16 = ("--set", "train.precision=bf16")
+    _train(world, tmp_path / "w0", 0, *bf16)
+    reference = _tensors(tmp_path / "w0")
+    assert _identical(straight[0], reference) != []  # bf16 really ran: not the fp32 weights
+    _train(world, tmp_path / "w2", 2, *bf16)
+    assert _identical(reference, _tensors(tmp_path / "w2")) == []
+    run = tmp_path / "killed"
+    _kill_after_step(world, run, 2, 3, *bf16)
+    _train(world, run, 2, "--resume", *bf16)
+    assert _identical(reference, _tensors(run)) == []
