@@ -66,6 +66,27 @@ def test_resume_from_epoch_boundary(tmp_path: Path) -> None:
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.parametrize("first, then", [(torch.bfloat16, None), (None, torch.bfloat16), (None, None)])
+def test_resuming_in_another_precision_warns(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, recwarn, first, then) -> None:
+    """train.precision=auto started on a machine with bf16 and resumed on one without (or back): one warning."""
+    import ego3rt.train.loop as loop
+
+    cfg = standin_config(**CFG, precision="auto")
+    monkeypatch.setattr(loop, "autocast_dtype", lambda *args: first)
+    with pytest.raises(RuntimeError, match="killed"):
+        train(cfg, tmp_path / "run", parts=standin_parts(losses_fn=_crash_after(13)))
+    monkeypatch.setattr(loop, "autocast_dtype", lambda *args: then)
+    recwarn.clear()
+    train(cfg, tmp_path / "run", resume=True, parts=standin_parts())
+    said = [str(w.message) for w in recwarn if "resumes in" in str(w.message)]
+    names = {torch.bfloat16: "bf16", None: "fp32"}
+    if first == then:
+        assert said == []
+    else:
+        assert len(said) == 1 and f"trained in {names[first]}, resumes in {names[then]} here (train.precision=auto)" in said[0]
+    assert load_checkpoint(tmp_path / "run" / "last")[1]["train"]["precision"] == names[then]
+
+
 def test_nan_loss_stops_naming_the_step_and_keeps_last_good(tmp_path: Path) -> None:
     def nan_at_step_5(model, batch, device, cfg, count={"n": 0}):
         count["n"] += 1

@@ -34,6 +34,7 @@ import math
 import random
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -149,6 +150,7 @@ class _Trainer:
             if saved["best_score"] is not None:  # evaluated after this checkpoint's training state was written
                 self.best_score = saved["best_score"]
             self.resume_rng = state["rng"][info.rank]
+            _warn_on_other_precision(state.get("precision"), _precision_name(self.dtype), saved["path"], tc.precision)
 
     def _evaluates(self) -> bool:
         return self.parts.evaluate is not None and self.tc.eval_every > 0
@@ -287,12 +289,23 @@ class _Trainer:
             state = {"step": self.step, "epoch": epoch, "best_score": self.best_score, "rng": rngs,
                      "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
                      "steps_per_epoch": self.steps_per_epoch, "world_size": self.info.world_size,
-                     "pretrained": self.pretrained,
+                     "pretrained": self.pretrained, "precision": _precision_name(self.dtype),
                      "sampler": {"epoch": epoch, "micro_batches_done": (self.step - epoch * self.steps_per_epoch) * self.tc.accumulate}}
             self.last_path = ckpt.save_checkpoint(self.run_dir, unwrap(self.model).state_dict(), state, self.cfg,
                                                   step=self.step, epoch=epoch, keep=self.tc.keep_checkpoints,
                                                   evaluation=evaluation)
         barrier(self.info)
+
+
+def _precision_name(dtype: torch.dtype | None) -> str:
+    return "bf16" if dtype == torch.bfloat16 else "fp32"
+
+
+def _warn_on_other_precision(trained: str | None, here: str, path: Path, setting: str) -> None:
+    """A warning when a run resumes in another precision than it trained in (``auto`` on another kind of machine)."""
+    if trained is not None and trained != here:
+        warnings.warn(f"{path}: trained in {trained}, resumes in {here} here (train.precision={setting}); "
+                      f"the result will not be bit-identical to an uninterrupted run")
 
 
 def _pretrained_report(model: torch.nn.Module) -> dict | None:
