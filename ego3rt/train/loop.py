@@ -44,7 +44,7 @@ from tqdm import tqdm
 
 from ego3rt.errors import UserError
 from ego3rt.model.backbone import weights_from_checkpoint
-from ego3rt.precision import autocast, autocast_dtype
+from ego3rt.precision import autocast, autocast_dtype, describe
 from ego3rt.train import checkpoint as ckpt
 from ego3rt.train.distributed import DistInfo, barrier, cleanup, gather_to_main, init_distributed, mean_over_ranks, unwrap, wrap_model
 from ego3rt.train.logging import RunLogger
@@ -150,7 +150,8 @@ class _Trainer:
             if saved["best_score"] is not None:  # evaluated after this checkpoint's training state was written
                 self.best_score = saved["best_score"]
             self.resume_rng = state["rng"][info.rank]
-            _warn_on_other_precision(state.get("precision"), _precision_name(self.dtype), saved["path"], tc.precision)
+            if info.is_main:  # one line, not one per rank
+                _warn_on_other_precision(state.get("precision"), describe(self.dtype), saved["path"], tc.precision)
 
     def _evaluates(self) -> bool:
         return self.parts.evaluate is not None and self.tc.eval_every > 0
@@ -289,16 +290,12 @@ class _Trainer:
             state = {"step": self.step, "epoch": epoch, "best_score": self.best_score, "rng": rngs,
                      "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
                      "steps_per_epoch": self.steps_per_epoch, "world_size": self.info.world_size,
-                     "pretrained": self.pretrained, "precision": _precision_name(self.dtype),
+                     "pretrained": self.pretrained, "precision": describe(self.dtype),
                      "sampler": {"epoch": epoch, "micro_batches_done": (self.step - epoch * self.steps_per_epoch) * self.tc.accumulate}}
             self.last_path = ckpt.save_checkpoint(self.run_dir, unwrap(self.model).state_dict(), state, self.cfg,
                                                   step=self.step, epoch=epoch, keep=self.tc.keep_checkpoints,
                                                   evaluation=evaluation)
         barrier(self.info)
-
-
-def _precision_name(dtype: torch.dtype | None) -> str:
-    return "bf16" if dtype == torch.bfloat16 else "fp32"
 
 
 def _warn_on_other_precision(trained: str | None, here: str, path: Path, setting: str) -> None:
