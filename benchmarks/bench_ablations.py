@@ -26,6 +26,12 @@ Variants (one change each against the preset):
     half-eyes         half the rays of eyes
     lss               Lift-Splat instead of the eyes (lifting image features forward)
     oft               an orthographic feature transform instead of the eyes (voxels projected)
+
+Two of ours, not the paper's (README "Heights apart"), each eye at PILLAR heights, one MVAA point per
+height per (view, scale, head):
+    pillar-sum        the readings at all heights summed (BEVFormer's pillar)
+    pillar-apart      each height's readings weighted and summed on their own, then the heights'
+                      features concatenated and collapsed by a learned linear layer (as OFT's column)
 """
 
 from __future__ import annotations
@@ -43,7 +49,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 METRICS = ("mAP", "NDS", "mATE", "mAOE", "iou/drivable_area", "mIoU")
-PAPER = ["model.depth_head.enabled=false"]  # the paper's setting, whatever the preset says
+PAPER = ["model.depth_head.enabled=false"]
+PILLAR = (0.0, 0.5, 1.0, 1.5)  # m: the ground, a bonnet, a car's roof line, a van's  # the paper's setting, whatever the preset says
 
 
 def variants(cfg) -> dict[str, list[str]]:
@@ -60,6 +67,9 @@ def variants(cfg) -> dict[str, list[str]]:
         "half-eyes": [f"model.eyes.rays={max(eyes.rays // 2, 2)}"],
         "lss": ["model.view_transform=lss"],
         "oft": ["model.view_transform=oft"],
+        "pillar-sum": [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}"],
+        "pillar-apart": [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}",
+                         "model.eyes.pillar=apart"],
     }
 
 

@@ -19,7 +19,8 @@ from bench_ablations import _check_reusable, variants  # noqa: E402
 def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     base_cfg = load_run_config("tiny")
     table = variants(base_cfg)
-    assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "one-point", "half-eyes", "lss", "oft"}
+    assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "one-point", "half-eyes", "lss", "oft",
+                          "pillar-sum", "pillar-apart"}
     models = {name: build_model(load_run_config("tiny", overrides)) for name, overrides in table.items()}
     base = models["ego3rt"]
     layers = lambda m: list(m.decoder.layers)  # noqa: E731
@@ -35,6 +36,9 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     assert models["half-eyes"].eyes.shape == (base.eyes.shape[0], base.eyes.shape[1] // 2)
     assert isinstance(models["lss"].lift, LiftSplat) and models["lss"].decoder is None and models["lss"].eyes is None
     assert isinstance(models["oft"].lift, OrthographicFeatures) and models["oft"].decoder is None
+    for name, groups in (("pillar-sum", 1), ("pillar-apart", 4)):
+        assert models[name].eyes.traced.shape == (base.eyes.positions.shape[0], 4, 3)
+        assert all(l.mvaa.points == 4 and l.mvaa.groups == groups for l in layers(models[name]))
     # everything outside the view transform is shared: same backbone, BEV encoder and heads
     shared = ("image_features.backbone", "bev_encoder", "det_head", "seg_head")
     for name, model in models.items():

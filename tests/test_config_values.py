@@ -22,6 +22,8 @@ BAD = [
     ("model.eyes.height=.nan", "model.eyes.height", "a finite number, got nan"),
     ("model.eyes.heights=[0, 0.8, 1.6]", "model.eyes.heights", "at most model.decoder.mvaa_points = 2 heights (one per sampling point), got 3"),
     ("model.eyes.heights=[0, .inf]", "model.eyes.heights[1]", "a finite number, got inf"),
+    ("model.eyes.pillar=apart", "model.eyes.pillar", "'sum' without model.eyes.heights ('apart' keeps the heights apart), got 'apart'"),
+    ("model.eyes.pillar=side", "model.eyes.pillar", "one of 'sum', 'apart', got 'side'"),
     ("train.weight_decay=-1", "train.weight_decay", "a number >= 0, got -1.0"),
     ("train.grad_clip=-3", "train.grad_clip", "a number >= 0, got -3.0"),
     ("train.lr=inf", "train.lr", "a finite number, got inf"),
@@ -40,6 +42,14 @@ BAD = [
     ("data.index_workers=-2", "data.index_workers", "an integer >= 0, got -2"),
     ("data.min_train_visibility=5", "data.min_train_visibility", "a number in [0, 4], got 5"),
 ]
+
+
+def test_heights_apart_need_points_in_multiples_of_the_heights() -> None:
+    with pytest.raises(UserError) as info:
+        load_run_config("tiny", ["model.eyes.heights=[0, 0.5, 1.0]", "model.decoder.mvaa_points=4", "model.eyes.pillar=apart"])
+    assert str(info.value) == ("config key 'model.decoder.mvaa_points': expected a multiple of the 3 heights kept apart "
+                               "(model.eyes.pillar 'apart'), got 4")
+    load_run_config("tiny", ["model.eyes.heights=[0, 0.5, 1.0]", "model.decoder.mvaa_points=4"])  # summed: any count
 
 
 @pytest.mark.parametrize("override, key, expected", BAD, ids=[b[0] for b in BAD])

@@ -92,7 +92,8 @@ def test_tiny_every_parameter_learns() -> None:
     ("model.decoder.polar_attention=false",),
     ("model.decoder.sparse=false",),
     ("model.eyes.heights=[0.0, 1.6]",),
-], ids=["rect-grid", "fixed-offsets", "no-polar-attention", "dense-mvaa", "pillar-heights"])
+    ("model.eyes.heights=[0.0, 1.6]", "model.eyes.pillar=apart"),
+], ids=["rect-grid", "fixed-offsets", "no-polar-attention", "dense-mvaa", "pillar-heights", "pillar-apart"])
 def test_tiny_ablations_learn(overrides) -> None:
     images, cameras = two_samples()
     model = tiny(*overrides)
@@ -128,6 +129,19 @@ def test_a_pillar_of_one_height_is_the_eyes_at_that_height() -> None:
             layer.mvaa.sampling_offsets.weight.normal_(0, 0.5)
             layer.mvaa.attention_weights.weight.normal_(0, 0.5)
         assert not torch.allclose(two(images, cameras).polar, model(images, cameras).polar, atol=1e-3)
+
+
+def test_heights_apart_in_the_model_sparse_equals_dense_and_differs_from_summed() -> None:
+    images, cameras = two_samples()
+    apart = tiny("model.eyes.heights=[0.0, 1.6]", "model.eyes.pillar=apart").eval()
+    dense = tiny("model.eyes.heights=[0.0, 1.6]", "model.eyes.pillar=apart", "model.decoder.sparse=false").eval()
+    assert all(layer.mvaa.groups == 2 and layer.mvaa.output_proj.in_features == 2 * 64 for layer in apart.decoder.layers)
+    with torch.no_grad():
+        for layer in apart.decoder.layers:  # leave the zero init so that the heights' weights differ
+            layer.mvaa.attention_weights.weight.normal_(0, 0.5)
+            layer.mvaa.sampling_offsets.weight.normal_(0, 0.5)
+        dense.load_state_dict(apart.state_dict())
+        assert torch.allclose(apart(images, cameras).polar, dense(images, cameras).polar, atol=1e-4)
 
 
 def test_checkpointed_layers_give_the_same_outputs_and_gradients() -> None:

@@ -27,12 +27,13 @@ def bilinear_loop(value: torch.Tensor, x: float, y: float) -> torch.Tensor:
 
 
 def mvaa_loop(m: MVAA, query, reference, attend, features) -> torch.Tensor:
-    """Eq. 2 of the paper, one eye, head, view, scale and point at a time."""
+    """Eq. 2 of the paper, one eye, head, view, scale and point at a time; with Z groups (heights kept
+    apart) one softmax and one sum per group z of the points k % Z == z, written to channels z C + c."""
     b, q, c = query.shape
     n = attend.shape[1]
-    h, L, K = m.heads, m.scales, m.points
+    h, L, K, Z = m.heads, m.scales, m.points, m.groups
     ch = c // h
-    out = query.new_zeros(b, q, c)
+    out = query.new_zeros(b, q, Z * c)
     for bi in range(b):
         for qi in range(q):
             y = query[bi, qi]
@@ -40,31 +41,34 @@ def mvaa_loop(m: MVAA, query, reference, attend, features) -> torch.Tensor:
             logits = m._logits(y).view(m.views, h, L, K)
             views = [t for t in range(n) if attend[bi, t, qi]]
             for hi in range(h):
-                a = torch.softmax(torch.stack([logits[t, hi, l, k] for t in views for l in range(L) for k in range(K)]), 0)
-                acc = query.new_zeros(ch)
-                idx = 0
-                for t in views:
-                    for l in range(L):
-                        f = features[l][bi, t]  # c h w
-                        value = (m.value_proj.weight @ f.flatten(1) + m.value_proj.bias[:, None]).view(c, *f.shape[1:])
-                        value = value[hi * ch:(hi + 1) * ch]
-                        w_l, h_l = f.shape[-1], f.shape[-2]
-                        for k in range(K):
-                            # one reference per eye and view, or one per height: point k at height k % Z
-                            ref = reference[bi, t, qi] if reference.dim() == 4 else reference[bi, t, qi, k % reference.shape[3]]
-                            x = ref[0] + offsets[t, hi, l, k, 0] / w_l
-                            yy = ref[1] + offsets[t, hi, l, k, 1] / h_l
-                            acc = acc + a[idx] * bilinear_loop(value, float(x), float(yy))
-                            idx += 1
-                out[bi, qi, hi * ch:(hi + 1) * ch] = acc
+                for z in range(Z):
+                    points = [k for k in range(K) if k % Z == z]
+                    a = torch.softmax(torch.stack([logits[t, hi, l, k] for t in views for l in range(L) for k in points]), 0)
+                    acc = query.new_zeros(ch)
+                    idx = 0
+                    for t in views:
+                        for l in range(L):
+                            f = features[l][bi, t]  # c h w
+                            value = (m.value_proj.weight @ f.flatten(1) + m.value_proj.bias[:, None]).view(c, *f.shape[1:])
+                            value = value[hi * ch:(hi + 1) * ch]
+                            w_l, h_l = f.shape[-1], f.shape[-2]
+                            for k in points:
+                                # one reference per eye and view, or one per height: point k at height k % Z
+                                ref = reference[bi, t, qi] if reference.dim() == 4 else reference[bi, t, qi, k % reference.shape[3]]
+                                x = ref[0] + offsets[t, hi, l, k, 0] / w_l
+                                yy = ref[1] + offsets[t, hi, l, k, 1] / h_l
+                                acc = acc + a[idx] * bilinear_loop(value, float(x), float(yy))
+                                idx += 1
+                    out[bi, qi, z * c + hi * ch:z * c + (hi + 1) * ch] = acc
     return out @ m.output_proj.weight.T + m.output_proj.bias
 
 
-def make_case(dtype=torch.float32, adaptive=True, seed=0, heights=None, points=2):
-    """heights None: a reference (B, N, Q, 2) per eye and view; Z: (B, N, Q, Z, 2), one per height."""
+def make_case(dtype=torch.float32, adaptive=True, seed=0, heights=None, points=2, apart=False):
+    """heights None: a reference (B, N, Q, 2) per eye and view; Z: (B, N, Q, Z, 2), one per height,
+    kept apart (Z groups) when ``apart``."""
     g = torch.Generator().manual_seed(seed)
     b, q, n, c = 2, 5, 3, 8
-    m = MVAA(c, heads=2, views=4, scales=2, points=points, adaptive_offsets=adaptive).to(dtype)
+    m = MVAA(c, heads=2, views=4, scales=2, points=points, adaptive_offsets=adaptive, groups=heights if apart else 1).to(dtype)
     with torch.no_grad():  # leave the zero init so that offsets and weights depend on the eye
         for p in m.parameters():
             p.add_(torch.randn(p.shape, generator=g, dtype=dtype) * 0.5)
@@ -102,6 +106,58 @@ def test_references_at_several_heights_sparse_equals_dense_equals_static_equals_
         loop = mvaa_loop(m, query, reference, attend, features)
     for other in (dense, static, loop):
         assert torch.allclose(sparse, other, atol=1e-5), (sparse - other).abs().max()
+
+
+@pytest.mark.parametrize("heights, points, adaptive", [(2, 2, True), (2, 4, True), (3, 3, False)])
+def test_heights_apart_sparse_equals_dense_equals_static_equals_loop(heights: int, points: int, adaptive: bool) -> None:
+    m, query, reference, attend, features = make_case(heights=heights, points=points, seed=5, apart=True, adaptive=adaptive)
+    assert m.output_proj.in_features == heights * 8
+    sparse = m(query, reference, attend, features)
+    dense = m(query, reference, attend, features, dense=True)
+    static = m.output_proj(m._static(query, reference, attend, features))
+    with torch.no_grad():
+        loop = mvaa_loop(m, query, reference, attend, features)
+    for other in (dense, static, loop):
+        assert torch.allclose(sparse, other, atol=1e-5), (sparse - other).abs().max()
+
+
+def test_heights_apart_weights_sum_to_one_per_height_and_their_gradients_equal_dense() -> None:
+    m, query, reference, attend, features = make_case(heights=2, points=4, seed=6, apart=True)
+    dense = m.dense_weights(query, attend)  # b q n h l k
+    per_height = dense.unflatten(-1, (2, 2)).sum(dim=(2, 4, 5))  # b q h z: points k = 2 j + z
+    assert torch.allclose(per_height, torch.ones_like(per_height))
+    pairs = m.pairs(attend)
+    assert torch.allclose(m.sparse_weights(query, pairs, attend.shape[1]), dense[pairs[:, 0], pairs[:, 2], pairs[:, 1]])
+    inputs = [query.requires_grad_(True), features[0].requires_grad_(True)]
+    grads = []
+    for mode in (False, True):
+        m.zero_grad()
+        for x in inputs:
+            x.grad = None
+        m(query, reference, attend, features, dense=mode).square().sum().backward()
+        grads.append([x.grad.clone() for x in inputs] + [p.grad.clone() for p in m.parameters()])
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, atol=1e-4)
+
+
+def test_heights_apart_read_each_height_on_its_own() -> None:
+    """Moving height 1's references changes only the channels W_o reads from group 1."""
+    m, query, reference, attend, features = make_case(heights=2, points=2, seed=7, apart=True)
+    with torch.no_grad():
+        before = m._sparse(query, reference, attend, features)  # b q (z c)
+        moved = reference.clone()
+        moved[:, :, :, 1] = moved[:, :, :, 1].flip(-1)
+        after = m._sparse(query, moved, attend, features)
+    assert torch.equal(before[..., :8], after[..., :8])
+    assert not torch.allclose(before[..., 8:], after[..., 8:], atol=1e-3)
+
+
+def test_heights_apart_need_a_reference_per_height_and_points_per_height() -> None:
+    m, query, reference, attend, features = make_case(heights=2, points=2, apart=True)
+    with pytest.raises(ValueError, match=r"one per height kept apart"):
+        m(query, reference[:, :, :, 0], attend, features)
+    with pytest.raises(ValueError, match="groups: expected a divisor of points=3"):
+        MVAA(8, heads=2, views=4, scales=2, points=3, groups=2)
 
 
 def test_one_height_is_the_reference_per_eye_and_the_heights_matter() -> None:

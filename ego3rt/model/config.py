@@ -73,6 +73,11 @@ class EyesConfig:
     # several heights, point k of every view, scale and head at heights[k % len(heights)] (at most
     # decoder.mvaa_points of them). Empty: every point around the projection at ``height`` (the paper).
     heights: tuple[float, ...] = ()
+    # Ours, with ``heights``: how MVAA combines an eye's readings at its heights. "sum": all points of
+    # a head in one softmax and one sum (BEVFormer). "apart": each height's points get their own softmax
+    # and sum, and the heights' features are concatenated and collapsed to C by MVAA's learned output
+    # layer, as OFT keeps a column of heights apart (decoder.mvaa_points a multiple of len(heights)).
+    pillar: Literal["sum", "apart"] = "sum"
     # "learned": the position embedding is one learned vector per eye (the authors'); "learned+sine"
     # (ours) adds a learned linear map of a sine encoding of each eye's (x, y): every eye's gradient
     # then also trains what all eyes share, so geometry is learned in far fewer steps.
@@ -83,6 +88,13 @@ class EyesConfig:
             raise ValueError(f"model.eyes: expected rings and rays >= 2, got {self.rings} x {self.rays}")
         if any(not math.isfinite(h) for h in self.heights):
             raise ValueError(f"model.eyes.heights: expected finite numbers, got {list(self.heights)}")
+        if self.pillar == "apart" and not self.heights:
+            raise ValueError("model.eyes.pillar: expected 'sum' without model.eyes.heights ('apart' keeps the heights apart), got 'apart'")
+
+    @property
+    def groups(self) -> int:
+        """How many readings per eye MVAA keeps apart: one per height for pillar 'apart', else 1."""
+        return len(self.heights) if self.pillar == "apart" else 1
 
 
 @dataclass(frozen=True)
@@ -234,6 +246,9 @@ class ModelConfig:
         if len(self.eyes.heights) > self.decoder.mvaa_points:
             raise ValueError(f"model.eyes.heights: expected at most model.decoder.mvaa_points = {self.decoder.mvaa_points} "
                              f"heights (one per sampling point), got {len(self.eyes.heights)}")
+        if self.decoder.mvaa_points % self.eyes.groups:
+            raise ValueError(f"model.decoder.mvaa_points: expected a multiple of the {self.eyes.groups} heights kept apart "
+                             f"(model.eyes.pillar 'apart'), got {self.decoder.mvaa_points}")
         if self.eyes.layout == "rect" and self.decoder.polar_attention:
             raise ValueError("model.decoder.polar_attention: needs model.eyes.layout 'polar' (set it false for 'rect')")
         if self.depth_head.enabled and self.depth_head.level >= len(self.backbone.out_indices):

@@ -40,7 +40,7 @@ class DepthwiseFFN(nn.Module):
 
 
 class DecoderLayer(nn.Module):
-    def __init__(self, dim: int, grid_shape: tuple[int, int], wrap: bool, scales: int, cfg: DecoderConfig) -> None:
+    def __init__(self, dim: int, grid_shape: tuple[int, int], wrap: bool, scales: int, cfg: DecoderConfig, groups: int = 1) -> None:
         super().__init__()
         self.grid_shape, self.wrap = grid_shape, wrap
         self.norm_self = nn.LayerNorm(dim)
@@ -48,7 +48,7 @@ class DecoderLayer(nn.Module):
         self.norm_polar = nn.LayerNorm(dim) if cfg.polar_attention else None
         self.polar_attention = PolarAttention(dim, grid_shape[0], cfg.polar_heads, cfg.polar_qk_dim, cfg.polar_v_dim) if cfg.polar_attention else None
         self.norm_cross = nn.LayerNorm(dim)
-        self.mvaa = MVAA(dim, cfg.mvaa_heads, cfg.max_views, scales, cfg.mvaa_points, cfg.adaptive_offsets)
+        self.mvaa = MVAA(dim, cfg.mvaa_heads, cfg.max_views, scales, cfg.mvaa_points, cfg.adaptive_offsets, groups)
         self.norm_ffn = nn.LayerNorm(dim)
         self.ffn = DepthwiseFFN(dim, cfg.ffn_dim, wrap)
         self.dropout = nn.Dropout(cfg.dropout)
@@ -75,9 +75,11 @@ class DecoderLayer(nn.Module):
 
 
 class BackTracingDecoder(nn.Module):
-    def __init__(self, dim: int, grid_shape: tuple[int, int], wrap: bool, scales: int, cfg: DecoderConfig) -> None:
+    """groups: the eyes' heights MVAA keeps apart (``EyesConfig.groups``)."""
+
+    def __init__(self, dim: int, grid_shape: tuple[int, int], wrap: bool, scales: int, cfg: DecoderConfig, groups: int = 1) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(DecoderLayer(dim, grid_shape, wrap, scales, cfg) for _ in range(cfg.num_layers))
+        self.layers = nn.ModuleList(DecoderLayer(dim, grid_shape, wrap, scales, cfg, groups) for _ in range(cfg.num_layers))
         self.checkpoint = cfg.checkpoint
         self.norm = nn.LayerNorm(dim)
         r, s = grid_shape

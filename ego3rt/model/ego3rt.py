@@ -45,7 +45,7 @@ class Ego3RT(nn.Module):
         self.eyes = self.decoder = self.lift = None
         if cfg.view_transform == "ego3rt":  # the paper: imaginary eyes traced back into the cameras
             self.eyes = ImaginaryEyes(cfg.eyes, det_grid, rho_max, dim)
-            self.decoder = BackTracingDecoder(dim, self.eyes.shape, self.eyes.wraps, len(strides), cfg.decoder)
+            self.decoder = BackTracingDecoder(dim, self.eyes.shape, self.eyes.wraps, len(strides), cfg.decoder, cfg.eyes.groups)
         elif cfg.view_transform == "lss":  # baselines for comparison: image features lifted forward
             self.lift = LiftSplat(dim, cfg.lss, det_grid, strides)
         else:

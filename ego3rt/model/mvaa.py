@@ -8,6 +8,12 @@ For eye q with feature y_q and visible views I_q (see :mod:`ego3rt.model.tracing
 Every (camera slot t, scale l) pair has its own offsets and weights, as in the official code
 (6 x 3 = 18 "levels"). Offsets are in feature-map pixels of their level.
 
+Heights apart (ours, ``groups`` = Z > 1; ``model.eyes.pillar: apart``): with the eye traced back at Z
+heights, sampling point k reads around height k % Z and belongs to group z = k % Z. Each group has its
+own softmax (per head, over its views, scales and points) and its own sum, so an eye gets Z readings,
+one per height, as an OFT column does; they are concatenated (group-major: channel z C + c) and W_o
+maps the Z C channels to C. With Z = 1 this is the equation above.
+
 Two implementations with identical results:
 
 * :meth:`MVAA.forward` with ``dense=False`` (the default): offsets, weights and samples only for the
@@ -38,11 +44,15 @@ from ego3rt.precision import at_least_fp32
 
 
 class MVAA(nn.Module):
-    def __init__(self, dim: int, heads: int, views: int, scales: int, points: int, adaptive_offsets: bool = True) -> None:
+    def __init__(self, dim: int, heads: int, views: int, scales: int, points: int, adaptive_offsets: bool = True,
+                 groups: int = 1) -> None:
         super().__init__()
         if dim % heads:
             raise ValueError(f"dim: expected a multiple of heads={heads}, got {dim}")
+        if groups < 1 or points % groups:
+            raise ValueError(f"groups: expected a divisor of points={points} (heights kept apart), got {groups}")
         self.dim, self.heads, self.views, self.scales, self.points = dim, heads, views, scales, points
+        self.groups = groups
         per_view = heads * scales * points
         bias = offset_bias_pattern(heads, points)[None, :, None].expand(views, -1, scales, -1, -1)  # t h l k 2
         if adaptive_offsets:
@@ -57,7 +67,7 @@ class MVAA(nn.Module):
         nn.init.zeros_(self.attention_weights.weight)
         nn.init.zeros_(self.attention_weights.bias)
         self.value_proj = nn.Linear(dim, dim)
-        self.output_proj = nn.Linear(dim, dim)
+        self.output_proj = nn.Linear(groups * dim, dim)
         for layer in (self.value_proj, self.output_proj):
             nn.init.xavier_uniform_(layer.weight)
             nn.init.zeros_(layer.bias)
@@ -105,6 +115,24 @@ class MVAA(nn.Module):
             return reference
         return reference[..., torch.arange(self.points, device=reference.device) % z, :]
 
+    def _grouped(self, x: Tensor) -> Tensor:
+        """(..., heads, L, K) -> (..., heads * Z, L * K / Z): the entries of each (head, group) together."""
+        *lead, h, l, k = x.shape
+        z = self.groups
+        return x.unflatten(-1, (k // z, z)).movedim(-1, -3).reshape(*lead, h * z, l * (k // z))
+
+    def _ungrouped(self, x: Tensor) -> Tensor:
+        """The inverse of :meth:`_grouped`: (..., heads * Z, L * K / Z) -> (..., heads, L, K)."""
+        *lead, hz, _ = x.shape
+        z, l, k = self.groups, self.scales, self.points
+        return x.reshape(*lead, hz // z, z, l, k // z).movedim(-3, -1).reshape(*lead, hz // z, l, k)
+
+    def _group(self, x: Tensor, z: int, points_dim: int) -> Tensor:
+        """The points of group z (k % Z == z) of ``x`` along ``points_dim`` (all of them for Z = 1)."""
+        if self.groups == 1:
+            return x
+        return x.movedim(points_dim, 0)[z::self.groups].movedim(0, points_dim)
+
     def _check(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> None:
         b, q, _ = query.shape
         n = attend.shape[1]
@@ -114,6 +142,8 @@ class MVAA(nn.Module):
                              f"got {tuple(reference.shape)} and {tuple(attend.shape)}")
         if heights is not None and not 1 <= heights <= self.points:
             raise ValueError(f"reference: expected 1 to {self.points} heights (one per sampling point), got {heights}")
+        if self.groups > 1 and heights != self.groups:
+            raise ValueError(f"reference: expected ({b}, N, {q}, {self.groups}, 2), one per height kept apart, got {tuple(reference.shape)}")
         if n > self.views:
             raise ValueError(f"attend: at most {self.views} cameras (model.decoder.max_views), got {n}")
         if len(features) != self.scales or any(f.shape[:3] != (b, n, self.dim) for f in features):
@@ -124,7 +154,8 @@ class MVAA(nn.Module):
         """query (B, Q, C) eye features (+ position); reference (B, N, Q, 2) unit image coordinates of
         each eye's projection, or (B, N, Q, Z, 2) of its projections at Z heights (sampling point k
         around height k % Z); attend (B, N, Q) bool, the views each eye attends to (at least one per
-        eye); features: L maps (B, N, C, H_l, W_l). returns (B, Q, C)."""
+        eye); features: L maps (B, N, C, H_l, W_l). returns (B, Q, C). With Z groups (heights kept apart)
+        the reference must be (B, N, Q, Z, 2)."""
         self._check(query, reference, attend, features)
         if dense:
             out = self._dense(query, reference, attend, features)
@@ -135,15 +166,17 @@ class MVAA(nn.Module):
         return self.output_proj(out)
 
     def dense_weights(self, query: Tensor, attend: Tensor) -> Tensor:
-        """(B, Q, N, heads, L, K): one softmax per (eye, head) over the attended views x scales x points."""
+        """(B, Q, N, heads, L, K): one softmax per (eye, head, group) over the attended views x scales x
+        the group's points (per (eye, head) over all points for one group)."""
         b, q, _ = query.shape
         n = attend.shape[1]
-        h, l, k = self.heads, self.scales, self.points
-        logits = at_least_fp32(self._logits(query)[:, :, :n]).view(b, q, n, h, l * k)  # softmax in fp32
+        h, l, k, z = self.heads, self.scales, self.points, self.groups
+        logits = at_least_fp32(self._logits(query)[:, :, :n]).view(b, q, n, h, l, k)  # softmax in fp32
+        logits = self._grouped(logits)  # b q n (h z) (l k/z)
         mask = attend.permute(0, 2, 1)[..., None, None]  # b q n 1 1
         logits = logits.masked_fill(~mask, float("-inf"))
-        weights = logits.permute(0, 1, 3, 2, 4).reshape(b, q, h, n * l * k).softmax(-1)
-        return weights.view(b, q, h, n, l, k).permute(0, 1, 3, 2, 4, 5)
+        weights = logits.transpose(2, 3).reshape(b, q, h * z, n * l * k // z).softmax(-1)
+        return self._ungrouped(weights.view(b, q, h * z, n, l * k // z).transpose(2, 3))
 
     def dense_locations(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
         """(B, Q, N, heads, L, K, 2) unit sampling locations of every eye in every view; reference as :meth:`forward`."""
@@ -161,8 +194,10 @@ class MVAA(nn.Module):
         weights = self.dense_weights(query, attend)  # b q n h l k
         locations = locations.permute(0, 2, 3, 1, 4, 5, 6).reshape(b * n * h, q, l, k, 2)
         weights = weights.permute(0, 2, 3, 1, 4, 5).reshape(b * n * h, q, l, k)
-        out = deformable_aggregate(self._values(features), locations, weights)  # (b n h) c' q
-        return out.view(b, n, c, q).sum(1).transpose(1, 2)
+        values = self._values(features)
+        out = [deformable_aggregate(values, self._group(locations, z, -2), self._group(weights, z, -1))  # (b n h) c' q
+               for z in range(self.groups)]
+        return torch.cat([o.view(b, n, c, q).sum(1).transpose(1, 2) for o in out], -1)  # b q (z c)
 
     def _static(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
         """The dense formulation through the fused sampling: every (sample, camera) is one segment of Q eyes."""
@@ -176,8 +211,12 @@ class MVAA(nn.Module):
         segments = [(i * q, (i + 1) * q, i) for i in range(b * n)]  # camera i of the (b n) maps
         maps = [f.reshape(b * n, c, *f.shape[-2:]) for f in features]  # (b n) c h_l w_l
         projection = (self.value_proj.weight, self.value_proj.bias)
-        sampled = sample_sum(maps, grids, weights, segments, projection)  # h c' (b n q)
-        return sampled.reshape(c, b, n, q).sum(2).permute(1, 2, 0)  # b q c
+        out = []
+        for z in range(self.groups):
+            group_grids, group_weights = self._group(grids, z, -2).contiguous(), self._group(weights, z, -1).contiguous()
+            sampled = sample_sum(maps, group_grids, group_weights, segments, projection)  # h c' (b n q)
+            out.append(sampled.reshape(c, b, n, q).sum(2).permute(1, 2, 0))  # b q c
+        return torch.cat(out, -1)  # b q (z c)
 
     def pairs(self, attend: Tensor) -> Tensor:
         """(P, 3) long (b, n, q) of every attended pair, sorted by (n, b, q): each view's and each camera's pairs are contiguous."""
@@ -191,16 +230,18 @@ class MVAA(nn.Module):
         return torch.cat([linear(y, view) for view, y in enumerate(eyes.split(counts)) if y.shape[0]])
 
     def sparse_weights(self, query: Tensor, pairs: Tensor, num_views: int) -> Tensor:
-        """(P, heads, L, K) weights of the pairs (b, n, q): one softmax per (eye, head) over its pairs."""
+        """(P, heads, L, K) weights of the pairs (b, n, q): one softmax per (eye, head, group) over its
+        pairs x scales x the group's points."""
         b, q, _ = query.shape
-        h, l, k = self.heads, self.scales, self.points
-        logits = at_least_fp32(self._per_view(self._logits, query, pairs, num_views)).view(-1, h, l * k)  # softmax in fp32
+        groups = self.heads * self.groups
+        logits = at_least_fp32(self._per_view(self._logits, query, pairs, num_views))  # softmax in fp32
+        logits = self._grouped(logits.view(-1, self.heads, self.scales, self.points))  # p (h z) (l k/z)
         eye = pairs[:, 0] * q + pairs[:, 2]  # p
-        peak = logits.new_full((b * q, h), float("-inf"))
-        peak = peak.scatter_reduce(0, eye[:, None].expand(-1, h), logits.detach().amax(-1), "amax")
-        exp = (logits - peak[eye][..., None]).exp()  # p h (l k)
-        total = exp.new_zeros(b * q, h).index_add(0, eye, exp.sum(-1))
-        return (exp / total[eye][..., None]).view(-1, h, l, k)
+        peak = logits.new_full((b * q, groups), float("-inf"))
+        peak = peak.scatter_reduce(0, eye[:, None].expand(-1, groups), logits.detach().amax(-1), "amax")
+        exp = (logits - peak[eye][..., None]).exp()  # p (h z) (l k/z)
+        total = exp.new_zeros(b * q, groups).index_add(0, eye, exp.sum(-1))
+        return self._ungrouped(exp / total[eye][..., None])
 
     def _sparse(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
         b, q, c = query.shape
@@ -216,8 +257,10 @@ class MVAA(nn.Module):
         stops = list(itertools.accumulate(counts))
         segments = [(stop - count, stop, (group % b) * n + group // b) for group, (count, stop) in enumerate(zip(counts, stops))]
         maps = [f.reshape(b * n, c, *f.shape[-2:]) for f in features]  # (b n) c h_l w_l
-        grids = (2 * locations - 1).transpose(0, 1).contiguous()  # h p l k 2
+        grids = (2 * locations - 1).transpose(0, 1)  # h p l k 2
+        weights = weights.transpose(0, 1)  # h p l k
         projection = (self.value_proj.weight, self.value_proj.bias)
-        sampled = sample_sum(maps, grids, weights.transpose(0, 1).contiguous(), segments, projection)  # h c' p
-        out = sampled.new_zeros(c, b * q).index_add(1, pairs[:, 0] * q + pairs[:, 2], sampled.reshape(c, -1))  # c (b q)
-        return out.T.view(b, q, c)
+        sampled = torch.cat([sample_sum(maps, self._group(grids, z, -2).contiguous(), self._group(weights, z, -1).contiguous(),
+                                        segments, projection).reshape(c, -1) for z in range(self.groups)])  # (z c) p, from h c' p each
+        out = sampled.new_zeros(self.groups * c, b * q).index_add(1, pairs[:, 0] * q + pairs[:, 2], sampled)  # (z c) (b q)
+        return out.T.view(b, q, self.groups * c)
