@@ -210,13 +210,21 @@ class MVAA(nn.Module):
         weights = weights.permute(3, 0, 2, 1, 4, 5).reshape(h, b * n * q, l, k)  # h (b n q) l k
         segments = [(i * q, (i + 1) * q, i) for i in range(b * n)]  # camera i of the (b n) maps
         maps = [f.reshape(b * n, c, *f.shape[-2:]) for f in features]  # (b n) c h_l w_l
+        sampled = self._sample_groups(maps, grids, weights, segments)  # (z c) (b n q)
+        return sampled.view(-1, b, n, q).sum(2).permute(1, 2, 0)  # b q (z c)
+
+    def _sample_groups(self, maps: list[Tensor], grids: Tensor, weights: Tensor, segments: list[tuple[int, int, int]]) -> Tensor:
+        """grids (heads, P, L, K, 2), weights (heads, P, L, K), segments of P -> (Z C, P): each group's
+        points summed on their own, in one pass (each camera's values projected once): group z of entry
+        p becomes entry p Z + z, so every segment stays one range."""
+        h, p, l, k, _ = grids.shape
+        z = self.groups
+        grids = grids.unflatten(3, (k // z, z)).permute(0, 1, 4, 2, 3, 5).reshape(h, p * z, l, k // z, 2)
+        weights = weights.unflatten(3, (k // z, z)).permute(0, 1, 4, 2, 3).reshape(h, p * z, l, k // z)
+        segments = [(start * z, stop * z, group) for start, stop, group in segments]
         projection = (self.value_proj.weight, self.value_proj.bias)
-        out = []
-        for z in range(self.groups):
-            group_grids, group_weights = self._group(grids, z, -2).contiguous(), self._group(weights, z, -1).contiguous()
-            sampled = sample_sum(maps, group_grids, group_weights, segments, projection)  # h c' (b n q)
-            out.append(sampled.reshape(c, b, n, q).sum(2).permute(1, 2, 0))  # b q c
-        return torch.cat(out, -1)  # b q (z c)
+        sampled = sample_sum(maps, grids.contiguous(), weights.contiguous(), segments, projection)  # h c' (p z)
+        return sampled.unflatten(2, (p, z)).permute(3, 0, 1, 2).reshape(z * self.dim, p)  # (z c) p
 
     def pairs(self, attend: Tensor) -> Tensor:
         """(P, 3) long (b, n, q) of every attended pair, sorted by (n, b, q): each view's and each camera's pairs are contiguous."""
@@ -258,9 +266,6 @@ class MVAA(nn.Module):
         segments = [(stop - count, stop, (group % b) * n + group // b) for group, (count, stop) in enumerate(zip(counts, stops))]
         maps = [f.reshape(b * n, c, *f.shape[-2:]) for f in features]  # (b n) c h_l w_l
         grids = (2 * locations - 1).transpose(0, 1)  # h p l k 2
-        weights = weights.transpose(0, 1)  # h p l k
-        projection = (self.value_proj.weight, self.value_proj.bias)
-        sampled = torch.cat([sample_sum(maps, self._group(grids, z, -2).contiguous(), self._group(weights, z, -1).contiguous(),
-                                        segments, projection).reshape(c, -1) for z in range(self.groups)])  # (z c) p, from h c' p each
+        sampled = self._sample_groups(maps, grids, weights.transpose(0, 1), segments)  # (z c) p
         out = sampled.new_zeros(self.groups * c, b * q).index_add(1, pairs[:, 0] * q + pairs[:, 2], sampled)  # (z c) (b q)
         return out.T.view(b, q, self.groups * c)
