@@ -32,6 +32,7 @@ height per (view, scale, head):
     pillar-sum        the readings at all heights summed (BEVFormer's pillar)
     pillar-apart      each height's readings weighted and summed on their own, then the heights'
                       features concatenated and collapsed by a learned linear layer (as OFT's column)
+    column-apart      pillar-apart at the heights of OFT's column (model.oft.heights), one point each
 """
 
 from __future__ import annotations
@@ -69,6 +70,8 @@ def variants(cfg) -> dict[str, list[str]]:
         "oft": ["model.view_transform=oft"],
         "pillar-sum": [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}"],
         "pillar-apart": [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}",
+                         "model.eyes.pillar=apart"],
+        "column-apart": [f"model.eyes.heights={list(cfg.model.oft.heights)}", f"model.decoder.mvaa_points={len(cfg.model.oft.heights)}",
                          "model.eyes.pillar=apart"],
     }
 

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from ego3rt.config import load_run_config
 from ego3rt.model import build_model
@@ -20,7 +21,7 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     base_cfg = load_run_config("tiny")
     table = variants(base_cfg)
     assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "one-point", "half-eyes", "lss", "oft",
-                          "pillar-sum", "pillar-apart"}
+                          "pillar-sum", "pillar-apart", "column-apart"}
     models = {name: build_model(load_run_config("tiny", overrides)) for name, overrides in table.items()}
     base = models["ego3rt"]
     layers = lambda m: list(m.decoder.layers)  # noqa: E731
@@ -39,6 +40,9 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     for name, groups in (("pillar-sum", 1), ("pillar-apart", 4)):
         assert models[name].eyes.traced.shape == (base.eyes.positions.shape[0], 4, 3)
         assert all(l.mvaa.points == 4 and l.mvaa.groups == groups for l in layers(models[name]))
+    column = base_cfg.model.oft.heights
+    assert torch.equal(models["column-apart"].eyes.traced[0, :, 2], torch.tensor(column))
+    assert all(l.mvaa.points == len(column) and l.mvaa.groups == len(column) for l in layers(models["column-apart"]))
     # everything outside the view transform is shared: same backbone, BEV encoder and heads
     shared = ("image_features.backbone", "bev_encoder", "det_head", "seg_head")
     for name, model in models.items():
