@@ -50,8 +50,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 METRICS = ("mAP", "NDS", "mATE", "mAOE", "iou/drivable_area", "mIoU")
-PAPER = ["model.depth_head.enabled=false"]
-PILLAR = (0.0, 0.5, 1.0, 1.5)  # m: the ground, a bonnet, a car's roof line, a van's  # the paper's setting, whatever the preset says
+PAPER = ["model.depth_head.enabled=false"]  # the paper's setting, whatever the preset says
+PILLAR = (0.0, 0.5, 1.0, 1.5)  # m: the ground, a bonnet, a car's roof line, a van's
 
 
 def variants(cfg) -> dict[str, list[str]]:
@@ -71,8 +71,8 @@ def variants(cfg) -> dict[str, list[str]]:
         "pillar-sum": [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}"],
         "pillar-apart": [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}",
                          "model.eyes.pillar=apart"],
-        "column-apart": [f"model.eyes.heights={list(cfg.model.oft.heights)}", f"model.decoder.mvaa_points={len(cfg.model.oft.heights)}",
-                         "model.eyes.pillar=apart"],
+        "column-apart": [f"model.eyes.heights={list(cfg.model.oft.heights)}",
+                         f"model.decoder.mvaa_points={len(cfg.model.oft.heights)}", "model.eyes.pillar=apart"],
     }
 
 
