@@ -121,6 +121,22 @@ def test_heights_apart_sparse_equals_dense_equals_static_equals_loop(heights: in
         assert torch.allclose(sparse, other, atol=1e-5), (sparse - other).abs().max()
 
 
+def assert_sparse_gradients_equal_dense(m, query, reference, attend, features, inputs) -> None:
+    """The gradients of ``inputs`` (tensors among query and features) and of every parameter of ``m``
+    through the sparse path equal those through the dense path."""
+    for x in inputs:
+        x.requires_grad_(True)
+    grads = []
+    for dense in (False, True):
+        m.zero_grad()
+        for x in inputs:
+            x.grad = None
+        m(query, reference, attend, features, dense=dense).square().sum().backward()
+        grads.append([x.grad.clone() for x in inputs] + [p.grad.clone() for p in m.parameters()])
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, atol=1e-4)
+
+
 def test_heights_apart_weights_sum_to_one_per_height_and_their_gradients_equal_dense() -> None:
     m, query, reference, attend, features = make_case(heights=2, points=4, seed=6, apart=True)
     dense = m.dense_weights(query, attend)  # b q n h l k
@@ -128,16 +144,7 @@ def test_heights_apart_weights_sum_to_one_per_height_and_their_gradients_equal_d
     assert torch.allclose(per_height, torch.ones_like(per_height))
     pairs = m.pairs(attend)
     assert torch.allclose(m.sparse_weights(query, pairs, attend.shape[1]), dense[pairs[:, 0], pairs[:, 2], pairs[:, 1]])
-    inputs = [query.requires_grad_(True), features[0].requires_grad_(True)]
-    grads = []
-    for mode in (False, True):
-        m.zero_grad()
-        for x in inputs:
-            x.grad = None
-        m(query, reference, attend, features, dense=mode).square().sum().backward()
-        grads.append([x.grad.clone() for x in inputs] + [p.grad.clone() for p in m.parameters()])
-    for a, b in zip(*grads):
-        assert torch.allclose(a, b, atol=1e-4)
+    assert_sparse_gradients_equal_dense(m, query, reference, attend, features, [query, features[0]])
 
 
 def test_heights_apart_read_each_height_on_its_own() -> None:
@@ -176,16 +183,7 @@ def test_more_heights_than_points_is_refused() -> None:
 
 def test_sparse_gradients_equal_dense() -> None:
     m, query, reference, attend, features = make_case()
-    inputs = [query.requires_grad_(True)] + [f.requires_grad_(True) for f in features]
-    grads = []
-    for dense in (False, True):
-        m.zero_grad()
-        for x in inputs:
-            x.grad = None
-        m(query, reference, attend, features, dense=dense).square().sum().backward()
-        grads.append([x.grad.clone() for x in inputs] + [p.grad.clone() for p in m.parameters()])
-    for a, b in zip(*grads):
-        assert torch.allclose(a, b, atol=1e-4)
+    assert_sparse_gradients_equal_dense(m, query, reference, attend, features, [query, *features])
 
 
 def test_gradcheck_float64() -> None:
