@@ -96,22 +96,14 @@ def test_sparse_equals_dense_equals_loop(adaptive: bool) -> None:
     assert torch.allclose(sparse, loop, atol=1e-5), (sparse - loop).abs().max()
 
 
-@pytest.mark.parametrize("heights, points", [(2, 3), (3, 3), (1, 2)])
-def test_references_at_several_heights_sparse_equals_dense_equals_static_equals_loop(heights: int, points: int) -> None:
-    m, query, reference, attend, features = make_case(heights=heights, points=points, seed=3)
-    sparse = m(query, reference, attend, features)
-    dense = m(query, reference, attend, features, dense=True)
-    static = m.output_proj(m._static(query, reference, attend, features))
-    with torch.no_grad():
-        loop = mvaa_loop(m, query, reference, attend, features)
-    for other in (dense, static, loop):
-        assert torch.allclose(sparse, other, atol=1e-5), (sparse - other).abs().max()
-
-
-@pytest.mark.parametrize("heights, points, adaptive", [(2, 2, True), (2, 4, True), (3, 3, False)])
-def test_heights_apart_sparse_equals_dense_equals_static_equals_loop(heights: int, points: int, adaptive: bool) -> None:
-    m, query, reference, attend, features = make_case(heights=heights, points=points, seed=5, apart=True, adaptive=adaptive)
-    assert m.output_proj.in_features == heights * 8
+@pytest.mark.parametrize("heights, points, adaptive, apart", [
+    (2, 3, True, False), (3, 3, True, False), (1, 2, True, False),  # summed: one softmax over all points
+    (2, 2, True, True), (2, 4, True, True), (3, 3, False, True),  # apart: one softmax and one sum per height
+])
+def test_references_at_several_heights_sparse_equals_dense_equals_static_equals_loop(
+        heights: int, points: int, adaptive: bool, apart: bool) -> None:
+    m, query, reference, attend, features = make_case(heights=heights, points=points, seed=3, apart=apart, adaptive=adaptive)
+    assert m.output_proj.in_features == (heights if apart else 1) * 8
     sparse = m(query, reference, attend, features)
     dense = m(query, reference, attend, features, dense=True)
     static = m.output_proj(m._static(query, reference, attend, features))
