@@ -131,7 +131,7 @@ def test_a_pillar_of_one_height_is_the_eyes_at_that_height() -> None:
         assert not torch.allclose(two(images, cameras).polar, model(images, cameras).polar, atol=1e-3)
 
 
-def test_heights_apart_in_the_model_sparse_equals_dense_and_differs_from_summed() -> None:
+def test_heights_apart_in_the_model_sparse_equals_dense() -> None:
     images, cameras = two_samples()
     apart = tiny("model.eyes.heights=[0.0, 1.6]", "model.eyes.pillar=apart").eval()
     dense = tiny("model.eyes.heights=[0.0, 1.6]", "model.eyes.pillar=apart", "model.decoder.sparse=false").eval()
