@@ -12,7 +12,13 @@ the tiny shapes and at the main preset's shapes, side by side in the same run. W
 ``ablations.json``, ``ablations.md`` and ``ablations.png``; a finished run is reused, so the
 benchmark resumes where it stopped (one trained with other values of the keys set here is refused).
 ``--speed-only`` times the variants without training any (Ego3RT always among them, as the reference
-of the ratios) and writes ``speed.json`` and ``speed.md``.
+of the ratios) and writes ``speed.json`` and ``speed.md``. ``--merge A.json,B.json`` trains nothing:
+it joins the rows of earlier ``ablations.json`` files (each variant in one of them) into one table
+and plot in ``--out``, for a table measured over several invocations or machines.
+
+Besides the devkit's summary (mAP, NDS, mATE, mAOE) and the map IoU, every row has the car AP, the
+car AP at the devkit's 2 m threshold and the mAP of the objects 30-50 m from the ego (README "Why
+cars fail": the model finds directions, not distances; ``ego3rt.eval.ranges``).
 
 The paper's setting: no depth supervision (``model.depth_head.enabled=false`` comes before the
 ``--set`` overrides, which may turn it back on; the tiny preset trains one, README "Depth supervision").
@@ -50,6 +56,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 METRICS = ("mAP", "NDS", "mATE", "mAOE", "iou/drivable_area", "mIoU")
+DISTANCE = ("car AP", "car AP@2m", "mAP 30-50m")  # from the metrics' per-class and range breakdown
 PAPER = ["model.depth_head.enabled=false"]  # the paper's setting, whatever the preset says
 PILLAR = (0.0, 0.5, 1.0, 1.5)  # m: the ground, a bonnet, a car's roof line, a van's
 
@@ -116,11 +123,22 @@ def _train(name: str, seed: int, overrides: list[str], args, data: list[str], ep
         metrics_files = sorted((out / "eval").glob("step_*/metrics.json"))
     from ego3rt.eval.pipeline import headline
 
-    metrics = headline(json.loads(metrics_files[-1].read_text()))
+    full = json.loads(metrics_files[-1].read_text())
+    metrics = {**headline(full), **_distance(full)}
     log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     rates = [r["samples_per_s"] for r in log if r["kind"] == "train"][1:]
     return {**metrics, "samples_per_s": statistics.median(rates) if rates else float("nan"),
             "train_minutes": json.loads(done.read_text())["train_minutes"]}
+
+
+def _distance(metrics: dict) -> dict[str, float]:
+    """The :data:`DISTANCE` scalars of one ``metrics.json`` (NaN where the evaluation has none)."""
+    det = metrics.get("detection") or {}
+    ranges = det.get("ranges") or {}
+    found = {"car AP": (det.get("per_class") or {}).get("car", {}).get("AP"),
+             "car AP@2m": (ranges.get("line_of_sight") or {}).get("car", {}).get("AP_2m"),
+             "mAP 30-50m": (ranges.get("bands") or {}).get("30-50m", {}).get("mAP")}
+    return {k: float(v) if isinstance(v, (int, float)) else float("nan") for k, v in found.items()}
 
 
 def _speed(preset: str, overrides: list[str]) -> dict[str, float]:
@@ -158,25 +176,34 @@ print(json.dumps({"forward_s": statistics.median(times[1:]), "peak_mib": resourc
 
 
 def _plot(rows: dict[str, dict], path: Path) -> None:
+    """Bars of the mean over seeds (error bars: half the spread): the summary and map metrics on 0-1,
+    and, where the rows have them, the distance metrics on their own scale beside."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = ("mAP", "NDS", "iou/drivable_area", "mIoU")
     names = list(rows)
-    fig, ax = plt.subplots(figsize=(9, 3.6), dpi=110)
-    width = 0.8 / len(keys)
-    for i, key in enumerate(keys):
-        means = [rows[n][key]["mean"] for n in names]
-        spreads = [rows[n][key]["spread"] / 2 for n in names]
-        ax.bar([x + i * width for x in range(len(names))], means, width, yerr=spreads, capsize=2,
-               label=key.replace("iou/", "IoU "))
-    ax.set_xticks([x + width * (len(keys) - 1) / 2 for x in range(len(names))], names, rotation=20, fontsize=8)
-    ax.set_ylim(0, 1)
-    ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8, ncols=4)
-    ax.set_title("ablations on the synthetic world: mean over seeds, bars = half the spread", fontsize=10)
+    panels = [("mAP", "NDS", "iou/drivable_area", "mIoU")]
+    if any(isinstance(rows[n].get("car AP@2m"), dict) for n in names):
+        panels.append(DISTANCE)
+    fig, axes = plt.subplots(1, len(panels), figsize=(9 * len(panels), 3.8), dpi=110, squeeze=False)
+    for ax, keys in zip(axes[0], panels):
+        width = 0.8 / len(keys)
+        for i, key in enumerate(keys):
+            entries = [rows[n].get(key) if isinstance(rows[n].get(key), dict) else {} for n in names]
+            means = [e.get("mean", float("nan")) for e in entries]
+            spreads = [e.get("spread", float("nan")) / 2 for e in entries]
+            ax.bar([x + i * width for x in range(len(names))], means, width, yerr=spreads, capsize=2,
+                   label=key.replace("iou/", "IoU "))
+        ax.set_xticks([x + width * (len(keys) - 1) / 2 for x in range(len(names))], names, rotation=25, fontsize=8)
+        if keys is panels[0]:
+            ax.set_ylim(0, 1)
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=8, ncols=len(keys))
+    axes[0][0].set_title("ablations on the synthetic world: mean over seeds, bars = half the spread", fontsize=10)
+    if len(panels) > 1:
+        axes[0][1].set_title("distance: car AP, car AP at 2 m, mAP of objects 30-50 m away", fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -229,7 +256,6 @@ def _speed_table(args: argparse.Namespace) -> int:
 def main() -> int:
     from ego3rt.config import load_run_config
     from ego3rt.errors import UserError
-    from ego3rt.eval.results import finite_json, write_json
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="tiny")
@@ -240,12 +266,15 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, help="epochs of every run (instead of --budget)")
     parser.add_argument("--speed", action="store_true", help="also time every variant's forward at tiny and main shapes")
     parser.add_argument("--speed-only", action="store_true", help="only time the variants (no training)")
+    parser.add_argument("--merge", metavar="A.json,B.json", help="no training: one table of the rows of these ablations.json files")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", type=Path, default=Path("runs/bench/ablations"))
     args = parser.parse_args()
     args.overrides = [*PAPER, *args.overrides]
     if args.speed_only:
         return _speed_table(args)
+    if args.merge:
+        return _merge(args.merge, args.out)
     try:
         seeds = [int(s) for s in args.seeds.split(",")]
         if args.epochs is not None and args.epochs < 1:
@@ -272,7 +301,7 @@ def main() -> int:
                 print(f"[bench_ablations] {name} seed {seed} ({epochs} epochs)", flush=True)
                 runs.append(_train(name, seed, table[name], args, data, epochs))
             row = {}
-            for key in (*METRICS, "samples_per_s", "train_minutes"):
+            for key in (*METRICS, *DISTANCE, "samples_per_s", "train_minutes"):
                 values = [r[key] for r in runs if isinstance(r.get(key), float) and not math.isnan(r[key])]
                 row[key] = {"mean": statistics.fmean(values) if values else float("nan"),
                             "spread": (max(values) - min(values)) if values else float("nan"), "runs": values}
@@ -288,26 +317,78 @@ def main() -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     hours = (time.perf_counter() - started) / 3600
-    header = ["variant", *METRICS, "params (M)", "train samples/s"] + (["fwd s tiny", "fwd s main", "peak GB main"] if args.speed else [])
+    print(f"{len(rows)} variants x {len(seeds)} seeds, {epochs} epochs each, this invocation {hours:.2f} h "
+          f"({os.cpu_count()} CPUs; reused runs count nothing)")
+    _write_table(args.out, {"config": args.config, "seeds": seeds, "epochs": epochs, "hours": hours, "rows": rows})
+    return 0
+
+
+def _cell(entry: dict) -> str:
+    """'mean ± half the spread' of one metric of a row; '-' where no run measured it."""
+    mean = entry.get("mean", float("nan")) if isinstance(entry, dict) else float("nan")
+    if not isinstance(mean, (int, float)) or math.isnan(mean):
+        return "-"
+    return f"{mean:.3f} ± {entry['spread'] / 2:.3f}"
+
+
+def _write_table(out: Path, table: dict) -> None:
+    """``ablations.md`` (printed too), ``ablations.png`` and ``ablations.json`` of ``table`` in ``out``."""
+    from ego3rt.eval.results import finite_json, write_json
+
+    rows = table["rows"]
+    speed = any("speed_tiny" in row for row in rows.values())
+    header = ["variant", *METRICS, *DISTANCE, "params (M)", "train samples/s"] + (["fwd s tiny", "fwd s main", "peak GB main"] if speed else [])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, row in rows.items():
-        cells = [name] + [f"{row[k]['mean']:.3f} ± {row[k]['spread'] / 2:.3f}" for k in METRICS]
-        cells += [f"{row['parameters'] / 1e6:.2f}", f"{row['samples_per_s']['mean']:.2f}"]
-        if args.speed:
-            cells += [f"{row['speed_tiny']['forward_s']:.2f}", f"{row['speed_main']['forward_s']:.1f}",
-                      f"{row['speed_main']['peak_mib'] / 1024:.1f}"]
+        cells = [name] + [_cell(row.get(k, {})) for k in (*METRICS, *DISTANCE)]
+        cells += [f"{row['parameters'] / 1e6:.2f}" if row.get("parameters") else "-",
+                  f"{row['samples_per_s']['mean']:.2f}" if row.get("samples_per_s") else "-"]
+        if speed:
+            tiny, main_ = row.get("speed_tiny", {}), row.get("speed_main", {})
+            cells += [f"{tiny.get('forward_s', float('nan')):.2f}", f"{main_.get('forward_s', float('nan')):.1f}",
+                      f"{main_.get('peak_mib', float('nan')) / 1024:.1f}"]
         lines.append("| " + " | ".join(cells) + " |")
     text = "\n".join(lines)
     print(text)
-    print(f"{len(rows)} variants x {len(seeds)} seeds, {epochs} epochs each, this invocation {hours:.2f} h "
-          f"({os.cpu_count()} CPUs; reused runs count nothing)")
-    (args.out / "ablations.md").write_text(text + "\n")
-    _plot(rows, args.out / "ablations.png")
-    write_json(args.out / "ablations.json", finite_json({"config": args.config, "seeds": seeds, "epochs": epochs,
-                                                         "hours": hours, "rows": rows}), indent=1)
-    print(f"wrote {args.out / 'ablations.json'}, {args.out / 'ablations.md'}, {args.out / 'ablations.png'}")
-    return 0
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ablations.md").write_text(text + "\n")
+    _plot(rows, out / "ablations.png")
+    write_json(out / "ablations.json", finite_json(table), indent=1)
+    print(f"wrote {out / 'ablations.json'}, {out / 'ablations.md'}, {out / 'ablations.png'}")
 
+
+def _merge(spec: str, out: Path) -> int:
+    """``--merge``: one table of the rows of several ``ablations.json`` files, each variant from one file."""
+    from ego3rt.errors import UserError
+
+    try:
+        rows: dict[str, dict] = {}
+        origin: dict[str, str] = {}
+        meta: dict[str, list] = {"config": [], "seeds": [], "epochs": []}
+        for name in spec.split(","):
+            path = Path(name)
+            try:
+                table = json.loads(path.read_text())
+                found = table["rows"]
+                if not isinstance(found, dict) or not all(isinstance(r, dict) and "mAP" in r for r in found.values()):
+                    raise KeyError("rows")
+            except (OSError, ValueError, KeyError, TypeError) as error:
+                raise UserError(f"--merge: {path}: expected an ablations.json written by this benchmark ({error})") from None
+            for variant, row in found.items():
+                if variant in rows:
+                    raise UserError(f"--merge: variant {variant!r} is in both {origin[variant]} and {path}")
+                rows[variant], origin[variant] = {**row, "source": str(path)}, str(path)
+            for key in meta:
+                if table.get(key) is not None and table[key] not in meta[key]:
+                    meta[key].append(table[key])
+        if len(meta["epochs"]) > 1:
+            raise UserError(f"--merge: the files train for different epochs ({meta['epochs']}); a table compares equal budgets")
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    _write_table(out, {"config": meta["config"], "seeds": meta["seeds"], "epochs": meta["epochs"][:1] and meta["epochs"][0],
+                       "merged_from": spec.split(","), "rows": rows})
+    return 0
 
 if __name__ == "__main__":
     sys.exit(main())

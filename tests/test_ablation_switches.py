@@ -103,3 +103,50 @@ def test_bad_arguments_fail_before_the_world_is_generated(tmp_path: Path, monkey
     assert bench_ablations.main() == 2
     assert capsys.readouterr().err.startswith("error: --")
     assert not (tmp_path / "out").exists()
+
+
+def _row(m_ap: float, runs: int = 2) -> dict:
+    entry = lambda v: {"mean": v, "spread": 0.02, "runs": [v - 0.01, v + 0.01][:runs]}  # noqa: E731
+    keys = ("mAP", "NDS", "mATE", "mAOE", "iou/drivable_area", "mIoU", "car AP", "car AP@2m", "mAP 30-50m")
+    return {**{k: entry(m_ap) for k in keys}, "samples_per_s": entry(0.5), "parameters": 11_680_000}
+
+
+def test_merge_joins_the_rows_of_several_tables_and_refuses_a_variant_twice(tmp_path: Path, monkeypatch, capsys) -> None:
+    import json
+
+    import bench_ablations
+
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps({"config": "tiny", "seeds": [0, 1], "epochs": 8, "rows": {"ego3rt": _row(0.2), "oft": _row(0.25)}}))
+    b.write_text(json.dumps({"config": "tiny", "seeds": [0, 1], "epochs": 8, "rows": {"lss": _row(0.1)}}))
+    run = lambda *argv: (monkeypatch.setattr(sys, "argv", ["bench_ablations.py", *argv]), bench_ablations.main())[1]  # noqa: E731
+
+    assert run("--merge", f"{a},{b}", "--out", str(tmp_path / "m")) == 0
+    merged = json.loads((tmp_path / "m" / "ablations.json").read_text())
+    assert list(merged["rows"]) == ["ego3rt", "oft", "lss"] and merged["epochs"] == 8
+    assert merged["rows"]["lss"]["source"] == str(b)
+    text = (tmp_path / "m" / "ablations.md").read_text()
+    assert "| lss | 0.100 ± 0.010 |" in text and "car AP@2m" in text.splitlines()[0]
+    assert (tmp_path / "m" / "ablations.png").stat().st_size > 0
+    assert not (tmp_path / "m" / "world").exists()  # nothing trained, no world made
+
+    c = tmp_path / "c.json"
+    c.write_text(json.dumps({"epochs": 4, "rows": {"half-eyes": _row(0.1)}}))
+    cases = [(f"{a},{a}", "variant 'ego3rt' is in both"), (f"{a},{c}", "different epochs ([8, 4])"),
+             (f"{a},{tmp_path / 'none.json'}", "none.json: expected an ablations.json"),
+             (f"{tmp_path / 'm' / 'ablations.png'}", "ablations.png: expected an ablations.json")]
+    for spec, message in cases:
+        assert run("--merge", spec, "--out", str(tmp_path / "bad")) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: --merge: ") and message in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_distance_scalars_read_the_car_and_range_breakdown() -> None:
+    from bench_ablations import _distance
+
+    metrics = {"detection": {"per_class": {"car": {"AP": 0.05}},
+                             "ranges": {"bands": {"30-50m": {"mAP": 0.03}}, "line_of_sight": {"car": {"AP_2m": 0.06}}}}}
+    assert _distance(metrics) == {"car AP": 0.05, "car AP@2m": 0.06, "mAP 30-50m": 0.03}
+    missing = _distance({"detection": {"ranges": {"bands": {"30-50m": {"mAP": None}}}}})
+    assert all(v != v for v in missing.values())  # NaN where the evaluation has none
