@@ -39,6 +39,10 @@ height per (view, scale, head):
     pillar-apart      each height's readings weighted and summed on their own, then the heights'
                       features concatenated and collapsed by a learned linear layer (as OFT's column)
     column-apart      pillar-apart at the heights of OFT's column (model.oft.heights), one point each
+
+One of ours on the density of the eyes along the rays (README "Why cars fail": distance, not direction):
+    rings-x2          twice the rings, as many rays (the tiny preset: 1.8 m between rings instead of 3.6 m,
+                      about the 1.5 m of the BEV cells, where OFT reads one column per cell)
 """
 
 from __future__ import annotations
@@ -80,6 +84,7 @@ def variants(cfg) -> dict[str, list[str]]:
                          "model.eyes.pillar=apart"],
         "column-apart": [f"model.eyes.heights={list(cfg.model.oft.heights)}",
                          f"model.decoder.mvaa_points={len(cfg.model.oft.heights)}", "model.eyes.pillar=apart"],
+        "rings-x2": [f"model.eyes.rings={2 * eyes.rings}"],
     }
 
 

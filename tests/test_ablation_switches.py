@@ -21,7 +21,7 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     base_cfg = load_run_config("tiny")
     table = variants(base_cfg)
     assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "one-point", "half-eyes", "lss", "oft",
-                          "pillar-sum", "pillar-apart", "column-apart"}
+                          "pillar-sum", "pillar-apart", "column-apart", "rings-x2"}
     models = {name: build_model(load_run_config("tiny", overrides)) for name, overrides in table.items()}
     base = models["ego3rt"]
     layers = lambda m: list(m.decoder.layers)  # noqa: E731
@@ -35,6 +35,8 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     assert all(l.mvaa.sampling_offsets is None for l in layers(models["fixed-offsets"]))
     assert all(l.mvaa.points == 1 for l in layers(models["one-point"]))
     assert models["half-eyes"].eyes.shape == (base.eyes.shape[0], base.eyes.shape[1] // 2)
+    assert models["rings-x2"].eyes.shape == (2 * base.eyes.shape[0], base.eyes.shape[1])
+    assert models["rings-x2"].eyes.polar.ring_spacing == base.eyes.polar.ring_spacing / 2
     assert isinstance(models["lss"].lift, LiftSplat) and models["lss"].decoder is None and models["lss"].eyes is None
     assert isinstance(models["oft"].lift, OrthographicFeatures) and models["oft"].decoder is None
     for name, groups in (("pillar-sum", 1), ("pillar-apart", 4)):
