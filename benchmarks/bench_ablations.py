@@ -388,6 +388,10 @@ def _merge(spec: str, out: Path) -> int:
                     meta[key].append(table[key])
         if len(meta["epochs"]) > 1:
             raise UserError(f"--merge: the files train for different epochs ({meta['epochs']}); a table compares equal budgets")
+        from ego3rt.config import load_run_config
+
+        order = list(variants(load_run_config("tiny")))  # the paper's variants first, then ours, as in every table
+        rows = dict(sorted(rows.items(), key=lambda item: order.index(item[0]) if item[0] in order else len(order)))
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

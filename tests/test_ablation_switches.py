@@ -125,7 +125,7 @@ def test_merge_joins_the_rows_of_several_tables_and_refuses_a_variant_twice(tmp_
 
     assert run("--merge", f"{a},{b}", "--out", str(tmp_path / "m")) == 0
     merged = json.loads((tmp_path / "m" / "ablations.json").read_text())
-    assert list(merged["rows"]) == ["ego3rt", "oft", "lss"] and merged["epochs"] == 8
+    assert list(merged["rows"]) == ["ego3rt", "lss", "oft"] and merged["epochs"] == 8  # in the variants' order
     assert merged["rows"]["lss"]["source"] == str(b)
     text = (tmp_path / "m" / "ablations.md").read_text()
     assert "| lss | 0.100 ± 0.010 |" in text and "car AP@2m" in text.splitlines()[0]
