@@ -192,8 +192,8 @@ def _plot(rows: dict[str, dict], path: Path) -> None:
     panels = [("mAP", "NDS", "iou/drivable_area", "mIoU")]
     if any(isinstance(rows[n].get("car AP@2m"), dict) for n in names):
         panels.append(DISTANCE)
-    fig, axes = plt.subplots(1, len(panels), figsize=(9 * len(panels), 3.8), dpi=110, squeeze=False)
-    for ax, keys in zip(axes[0], panels):
+    fig, axes = plt.subplots(len(panels), 1, figsize=(max(9, 0.9 * len(names)), 3.8 * len(panels)), dpi=110, squeeze=False)
+    for ax, keys in zip(axes[:, 0], panels):
         width = 0.8 / len(keys)
         for i, key in enumerate(keys):
             entries = [rows[n].get(key) if isinstance(rows[n].get(key), dict) else {} for n in names]
@@ -208,7 +208,7 @@ def _plot(rows: dict[str, dict], path: Path) -> None:
         ax.legend(fontsize=8, ncols=len(keys))
     axes[0][0].set_title("ablations on the synthetic world: mean over seeds, bars = half the spread", fontsize=10)
     if len(panels) > 1:
-        axes[0][1].set_title("distance: car AP, car AP at 2 m, mAP of objects 30-50 m away", fontsize=10)
+        axes[1][0].set_title("distance: car AP, car AP at 2 m, mAP of objects 30-50 m away", fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
