@@ -382,7 +382,8 @@ def _merge(spec: str, out: Path) -> int:
             for variant, row in found.items():
                 if variant in rows:
                     raise UserError(f"--merge: variant {variant!r} is in both {origin[variant]} and {path}")
-                rows[variant], origin[variant] = {**row, "source": str(path)}, str(path)
+                note = {"note": table["note"]} if isinstance(table.get("note"), str) else {}
+                rows[variant], origin[variant] = {**row, "source": str(path), **note}, str(path)
             for key in meta:
                 if table.get(key) is not None and table[key] not in meta[key]:
                     meta[key].append(table[key])

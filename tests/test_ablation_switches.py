@@ -119,14 +119,16 @@ def test_merge_joins_the_rows_of_several_tables_and_refuses_a_variant_twice(tmp_
     import bench_ablations
 
     a, b = tmp_path / "a.json", tmp_path / "b.json"
-    a.write_text(json.dumps({"config": "tiny", "seeds": [0, 1], "epochs": 8, "rows": {"ego3rt": _row(0.2), "oft": _row(0.25)}}))
+    a.write_text(json.dumps({"config": "tiny", "seeds": [0, 1], "epochs": 8, "note": "from the README",
+                             "rows": {"ego3rt": _row(0.2), "oft": _row(0.25)}}))
     b.write_text(json.dumps({"config": "tiny", "seeds": [0, 1], "epochs": 8, "rows": {"lss": _row(0.1)}}))
     run = lambda *argv: (monkeypatch.setattr(sys, "argv", ["bench_ablations.py", *argv]), bench_ablations.main())[1]  # noqa: E731
 
     assert run("--merge", f"{a},{b}", "--out", str(tmp_path / "m")) == 0
     merged = json.loads((tmp_path / "m" / "ablations.json").read_text())
     assert list(merged["rows"]) == ["ego3rt", "lss", "oft"] and merged["epochs"] == 8  # in the variants' order
-    assert merged["rows"]["lss"]["source"] == str(b)
+    assert merged["rows"]["lss"]["source"] == str(b) and "note" not in merged["rows"]["lss"]
+    assert merged["rows"]["oft"]["note"] == "from the README"  # where a row's values came from travels with it
     text = (tmp_path / "m" / "ablations.md").read_text()
     assert "| lss | 0.100 ± 0.010 |" in text and "car AP@2m" in text.splitlines()[0]
     assert (tmp_path / "m" / "ablations.png").stat().st_size > 0
