@@ -288,6 +288,9 @@ def main() -> int:
         from ego3rt.demo import prepare_world
         from ego3rt.synth.config import load_synth_config
 
+        from ego3rt.outputs import check_output_dir
+
+        check_output_dir(args.out, "--out")  # before the world is made
         args.out.mkdir(parents=True, exist_ok=True)
         synth = load_synth_config(args.world)
         world = prepare_world(args.out, synth, args.world, fresh=False)
@@ -366,9 +369,11 @@ def _merge(spec: str, out: Path) -> int:
     """``--merge``: one table of the rows of several ``ablations.json`` files, each variant from one file."""
     from ego3rt.errors import UserError
 
+    from ego3rt.outputs import check_output_dir
+
     try:
+        check_output_dir(out, "--out")
         rows: dict[str, dict] = {}
-        origin: dict[str, str] = {}
         meta: dict[str, list] = {"config": [], "seeds": [], "epochs": []}
         for name in spec.split(","):
             path = Path(name)
@@ -381,9 +386,9 @@ def _merge(spec: str, out: Path) -> int:
                 raise UserError(f"--merge: {path}: expected an ablations.json written by this benchmark ({error})") from None
             for variant, row in found.items():
                 if variant in rows:
-                    raise UserError(f"--merge: variant {variant!r} is in both {origin[variant]} and {path}")
+                    raise UserError(f"--merge: variant {variant!r} is in both {rows[variant]['source']} and {path}")
                 note = {"note": table["note"]} if isinstance(table.get("note"), str) else {}
-                rows[variant], origin[variant] = {**row, "source": str(path), **note}, str(path)
+                rows[variant] = {**row, "source": str(path), **note}
             for key in meta:
                 if table.get(key) is not None and table[key] not in meta[key]:
                     meta[key].append(table[key])
@@ -396,9 +401,10 @@ def _merge(spec: str, out: Path) -> int:
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    _write_table(out, {"config": meta["config"], "seeds": meta["seeds"], "epochs": meta["epochs"][:1] and meta["epochs"][0],
+    _write_table(out, {"config": meta["config"], "seeds": meta["seeds"], "epochs": meta["epochs"][0] if meta["epochs"] else None,
                        "merged_from": spec.split(","), "rows": rows})
     return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

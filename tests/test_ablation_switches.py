@@ -144,6 +144,8 @@ def test_merge_joins_the_rows_of_several_tables_and_refuses_a_variant_twice(tmp_
         err = capsys.readouterr().err
         assert err.startswith("error: --merge: ") and message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "bad").exists()
+    assert run("--merge", str(a), "--out", str(a)) == 2  # --out is checked before any file is read
+    assert capsys.readouterr().err.strip() == f"error: --out {a}: exists and is not a folder"
 
 
 def test_distance_scalars_read_the_car_and_range_breakdown() -> None:
