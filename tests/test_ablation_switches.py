@@ -107,8 +107,8 @@ def test_bad_arguments_fail_before_the_world_is_generated(tmp_path: Path, monkey
     assert not (tmp_path / "out").exists()
 
 
-def _row(m_ap: float, runs: int = 2) -> dict:
-    entry = lambda v: {"mean": v, "spread": 0.02, "runs": [v - 0.01, v + 0.01][:runs]}  # noqa: E731
+def _row(m_ap: float) -> dict:
+    entry = lambda v: {"mean": v, "spread": 0.02, "runs": [v - 0.01, v + 0.01]}  # noqa: E731
     keys = ("mAP", "NDS", "mATE", "mAOE", "iou/drivable_area", "mIoU", "car AP", "car AP@2m", "mAP 30-50m")
     return {**{k: entry(m_ap) for k in keys}, "samples_per_s": entry(0.5), "parameters": 11_680_000}
 
