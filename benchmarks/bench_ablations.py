@@ -43,6 +43,12 @@ height per (view, scale, head):
 One of ours on the density of the eyes along the rays (README "Why cars fail": distance, not direction):
     rings-x2          twice the rings, as many rays (the tiny preset: 1.8 m between rings instead of 3.6 m,
                       about the 1.5 m of the BEV cells, where OFT reads one column per cell)
+    rings-x2-apart    rings-x2 and pillar-apart together (the two that placed cars better)
+
+And one on how the model generalises (README "Why cars fail": on its own training samples it places
+far objects, on new scenes not):
+    resize-jitter     every training image resized by a further U(JITTER) (intrinsics following), cut or
+                      padded back to evaluation's size (BEVDet's image-view scale augmentation)
 """
 
 from __future__ import annotations
@@ -63,6 +69,7 @@ METRICS = ("mAP", "NDS", "mATE", "mAOE", "iou/drivable_area", "mIoU")
 DISTANCE = ("car AP", "car AP@2m", "mAP 30-50m")  # from the metrics' per-class and range breakdown
 PAPER = ["model.depth_head.enabled=false"]  # the paper's setting, whatever the preset says
 PILLAR = (0.0, 0.5, 1.0, 1.5)  # m: the ground, a bonnet, a car's roof line, a van's
+JITTER = (0.85, 1.2)  # about +-17 % in log scale; BEVDet's nuScenes range is 0.94-1.11 of its base size
 
 
 def variants(cfg) -> dict[str, list[str]]:
@@ -85,6 +92,9 @@ def variants(cfg) -> dict[str, list[str]]:
         "column-apart": [f"model.eyes.heights={list(cfg.model.oft.heights)}",
                          f"model.decoder.mvaa_points={len(cfg.model.oft.heights)}", "model.eyes.pillar=apart"],
         "rings-x2": [f"model.eyes.rings={2 * eyes.rings}"],
+        "rings-x2-apart": [f"model.eyes.rings={2 * eyes.rings}", f"model.eyes.heights={list(PILLAR)}",
+                           f"model.decoder.mvaa_points={len(PILLAR)}", "model.eyes.pillar=apart"],
+        "resize-jitter": [f"data.resize_jitter={list(JITTER)}"],
     }
 
 

@@ -21,8 +21,9 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     base_cfg = load_run_config("tiny")
     table = variants(base_cfg)
     assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "one-point", "half-eyes", "lss", "oft",
-                          "pillar-sum", "pillar-apart", "column-apart", "rings-x2"}
-    models = {name: build_model(load_run_config("tiny", overrides)) for name, overrides in table.items()}
+                          "pillar-sum", "pillar-apart", "column-apart", "rings-x2", "rings-x2-apart", "resize-jitter"}
+    configs = {name: load_run_config("tiny", overrides) for name, overrides in table.items()}
+    models = {name: build_model(cfg) for name, cfg in configs.items()}
     base = models["ego3rt"]
     layers = lambda m: list(m.decoder.layers)  # noqa: E731
     assert base.eyes.layout == "polar" and all(l.polar_attention is not None for l in layers(base))
@@ -37,6 +38,11 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     assert models["half-eyes"].eyes.shape == (base.eyes.shape[0], base.eyes.shape[1] // 2)
     assert models["rings-x2"].eyes.shape == (2 * base.eyes.shape[0], base.eyes.shape[1])
     assert models["rings-x2"].eyes.polar.ring_spacing == base.eyes.polar.ring_spacing / 2
+    both = models["rings-x2-apart"]
+    assert both.eyes.traced.shape == (2 * base.eyes.positions.shape[0], 4, 3)
+    assert all(l.mvaa.points == 4 and l.mvaa.groups == 4 for l in layers(both))
+    assert configs["resize-jitter"].data.resize_jitter[0] < 1 < configs["resize-jitter"].data.resize_jitter[1]
+    assert configs["resize-jitter"].model == base_cfg.model and base_cfg.data.resize_jitter == (1.0, 1.0)
     assert isinstance(models["lss"].lift, LiftSplat) and models["lss"].decoder is None and models["lss"].eyes is None
     assert isinstance(models["oft"].lift, OrthographicFeatures) and models["oft"].decoder is None
     for name, groups in (("pillar-sum", 1), ("pillar-apart", 4)):

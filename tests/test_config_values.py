@@ -41,6 +41,8 @@ BAD = [
     ("data.contrast=1.5", "data.contrast", "a number in [0, 1], got 1.5"),
     ("data.index_workers=-2", "data.index_workers", "an integer >= 0, got -2"),
     ("data.min_train_visibility=5", "data.min_train_visibility", "a number in [0, 4], got 5"),
+    ("data.resize_jitter=[1.2, 0.9]", "data.resize_jitter", "(low, high) with 0 < low <= high, got [1.2, 0.9]"),
+    ("data.resize_jitter=[0, 1.1]", "data.resize_jitter", "(low, high) with 0 < low <= high, got [0.0, 1.1]"),
 ]
 
 

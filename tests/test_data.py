@@ -39,6 +39,10 @@ AUGMENTATIONS = {
     "random_crop": ["data.resize_hw=[120, 200]", "data.crop_hw=[96, 160]", "data.random_crop=true"],
     "flip": ["data.flip_prob=1.0"],
     "crop_flip": ["data.resize_hw=[120, 200]", "data.crop_hw=[96, 160]", "data.random_crop=true", "data.flip_prob=1.0"],
+    "jitter_up": ["data.resize_jitter=[1.1, 1.25]"],  # resized up, cut back at a random offset
+    "jitter_down": ["data.resize_jitter=[0.7, 0.9]"],  # resized down, padded back
+    "crop_jitter_flip": ["data.resize_hw=[120, 200]", "data.crop_hw=[96, 160]", "data.resize_jitter=[0.75, 1.3]",
+                         "data.flip_prob=1.0"],
 }
 
 
@@ -178,6 +182,8 @@ def _marker_centroid(image: torch.Tensor, normalization: str, hw: tuple[int, int
     """(u, v) centroid of the bright disc above the background in a normalised (3, H, W) image (centres at i + 0.5)."""
     gray = (image + torch.tensor(CAFFE_BGR_MEAN)[:, None, None]).mean(0) if normalization == "caffe" else image.mean(0)
     gray = gray[: hw[0], : hw[1]]  # the padding is not part of the picture
+    content = (image[:, : hw[0], : hw[1]] != 0).any(0)  # an image resized down (jitter) is padded inside hw
+    gray = gray[: int(content.any(1).sum()), : int(content.any(0).sum())]
     h, w = gray.shape
     background = gray.median()
     weight = (gray - background).clamp(min=0)
@@ -229,6 +235,38 @@ def test_flip_mirrors_the_pixels_and_draws_only_when_on(world: Path) -> None:
     off, rng = handmade_config(world).data, random.Random(3)
     plan_geometry((90, 160), off, train=True, rng=rng)
     assert rng.random() == random.Random(3).random()  # nothing drawn: runs without the flip stay bit-identical
+
+
+def test_resize_jitter_draws_a_scale_per_image_keeps_the_shapes_and_draws_only_when_on(world: Path) -> None:
+    """Each training image gets its own s ~ U(low, high) (the intrinsics' fx is s times evaluation's),
+    the batch shape is evaluation's whatever the draw, and an image resized down is padded with zeros."""
+    from ego3rt.data.images import plan_geometry
+
+    base = handmade_config(world, "data.photometric=false")
+    cfg = handmade_config(world, "data.photometric=false", "data.resize_jitter=[0.7, 1.3]")
+    plain = NuScenesDataset(base, "hm_train", train=False)[1]
+    random.seed(5)
+    scales = []
+    for _ in range(6):
+        sample = NuScenesDataset(cfg, "hm_train", train=True)[1]
+        assert sample.images.shape == plain.images.shape
+        scales += (sample.cameras.intrinsics[0, :, 0, 0] / plain.cameras.intrinsics[0, :, 0, 0]).tolist()
+    assert min(scales) >= 0.69 and max(scales) <= 1.31 and max(scales) - min(scales) > 0.3
+    assert len({round(s, 3) for s in scales}) > len(scales) // 2  # drawn per image, not per sample
+    rng = random.Random(2)
+    geometries = [plan_geometry((90, 160), cfg.data, train=True, rng=rng) for _ in range(2000)]
+    factors = np.array([g.resized_hw[1] / 160 for g in geometries])
+    assert abs(factors.mean() - 1.0) < 0.01 and abs(np.mean(factors < 0.85) - 0.25) < 0.04
+    assert all(g.padded_hw == (96, 160) and g.cropped_hw == (min(90, g.resized_hw[0]), min(160, g.resized_hw[1]))
+               for g in geometries)
+    small = next(g for g in geometries if g.resized_hw[1] < 150)
+    image = np.full((90, 160, 3), 200, np.uint8)
+    out = small.apply(image)
+    assert out.shape[:2] == small.resized_hw and (out == 200).all()
+    assert plan_geometry((90, 160), cfg.data, train=False, rng=rng).resized_hw == (90, 160)  # evaluation: never
+    rng = random.Random(3)
+    plan_geometry((90, 160), base.data, train=True, rng=rng)
+    assert rng.random() == random.Random(3).random()  # off: nothing drawn, runs without it stay bit-identical
 
 
 def test_collate_pads_different_camera_counts_with_the_mask(world: Path) -> None:

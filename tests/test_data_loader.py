@@ -31,8 +31,9 @@ def _same(a, b) -> bool:
 
 @pytest.mark.parametrize("workers", [0, 1, 2])
 def test_a_fresh_loader_at_epoch_k_gives_what_a_persistent_one_gives(tiny_world, workers: int) -> None:
-    """What a resumed process sees in epoch k (a new loader) is what the uninterrupted one saw (its loader's k-th epoch)."""
-    cfg = _config(tiny_world)
+    """What a resumed process sees in epoch k (a new loader) is what the uninterrupted one saw (its loader's k-th epoch),
+    every random draw of the images (photometric, resize jitter, mirror) included."""
+    cfg = _config(tiny_world, "data.resize_jitter=[0.8, 1.25]", "data.flip_prob=0.5")
     straight = build_loader(cfg, "synth_train", train=True, batch_size=1, workers=workers, seed=3)
     epochs = [_epoch(straight, epoch) for epoch in range(3)]
     for epoch in (1, 2):

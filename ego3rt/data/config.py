@@ -17,7 +17,8 @@ class DataConfig:
     Image pipeline (geometry folded into the intrinsics, see :mod:`ego3rt.data.images`)::
 
         source (H0, W0) --resize--> resize_hw, or (H0 * sy, W0 * sx) by resize_scale
-                        --crop--> crop_hw --mirror (training, flip_prob)--> --pad right/bottom--> multiple of pad_divisor
+                        [training: x s ~ U(resize_jitter)] --crop--> crop_hw (or what evaluation keeps)
+                        --mirror (training, flip_prob)--> --pad right/bottom--> multiple of pad_divisor
 
     Official: 1600x900 -> 1500x900 (fx, cx * 0.9375) -> pad to 1504x928, caffe BGR, std 1. The
     default resize_scale (0.9375, 1) gives exactly that on nuScenes, and the same non-uniform
@@ -37,6 +38,12 @@ class DataConfig:
     # centre; training crops at a random offset when random_crop is true.
     crop_hw: tuple[int, int] | None = None
     random_crop: bool = False
+    # Training only: each image is resized by a further factor s drawn uniformly from this (low, high)
+    # range (both axes, drawn per image), then cut at a random offset to the size evaluation keeps
+    # when s > 1, or padded (right / bottom) to it when s < 1: BEVDet's image-view scale augmentation.
+    # The intrinsics follow (fx, fy, cx, cy * s, minus the offset), so every projection stays exact and
+    # the BEV targets are unchanged; batch shapes are those of evaluation. (1, 1): off (the authors').
+    resize_jitter: tuple[float, float] = (1.0, 1.0)
     # Training only: mirror each image left-right with this probability (drawn per image), the
     # intrinsics mirrored with it (fx -> -fx, cx -> W - cx), so every projection stays exact and the
     # BEV targets are unchanged (the image-view flip of BEVDet's augmentation). 0: never (the authors').
@@ -91,6 +98,9 @@ class DataConfig:
         at_least(0, index_workers=self.index_workers)
         in_range(0, 4, min_train_visibility=self.min_train_visibility)
         in_range(0.0, 1.0, flip_prob=self.flip_prob)
+        low, high = self.resize_jitter
+        if not 0 < low <= high:
+            raise ValueError(f"resize_jitter: expected (low, high) with 0 < low <= high, got {list(self.resize_jitter)}")
 
     def split(self, train: bool) -> str:
         return self.train_split if train else self.val_split

@@ -132,8 +132,14 @@ class ImageGeometry:
 
 
 def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random.Random | None = None) -> ImageGeometry:
-    """The resize / crop / mirror / pad of one image under ``data_cfg`` (random crop offset and mirror
-    only when training; nothing is drawn from rng for an augmentation that is off)."""
+    """The resize / crop / mirror / pad of one image under ``data_cfg`` (resize jitter, random crop
+    offset and mirror only when training; nothing is drawn from rng for an augmentation that is off).
+
+    With resize jitter the image is resized by a further s ~ U(low, high), then cut at a random
+    offset to the size evaluation keeps (s > 1) or kept whole (s < 1); either way it is padded to
+    evaluation's padded size, so batch shapes do not depend on the draw.
+    """
+    rng = rng or random
     if data_cfg.resize_hw is not None:
         resized = tuple(data_cfg.resize_hw)
     else:
@@ -142,15 +148,19 @@ def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random
     cropped = tuple(data_cfg.crop_hw) if data_cfg.crop_hw is not None else resized
     if cropped[0] > resized[0] or cropped[1] > resized[1]:
         raise UserError(f"data.crop_hw: {list(cropped)} is larger than the resized image {list(resized)} (H, W)")
+    d = data_cfg.pad_divisor
+    padded = (math.ceil(cropped[0] / d) * d, math.ceil(cropped[1] / d) * d)
+    jitter = train and tuple(data_cfg.resize_jitter) != (1.0, 1.0)
+    if jitter:
+        s = rng.uniform(*data_cfg.resize_jitter)
+        resized = (max(1, round(resized[0] * s)), max(1, round(resized[1] * s)))
+        cropped = (min(cropped[0], resized[0]), min(cropped[1], resized[1]))
     spare_h, spare_w = resized[0] - cropped[0], resized[1] - cropped[1]
-    if train and data_cfg.random_crop:
-        rng = rng or random
+    if train and (data_cfg.random_crop or jitter):
         top, left = rng.randint(0, spare_h), rng.randint(0, spare_w)
     else:
         top, left = spare_h, spare_w // 2  # bottom centre: keep the road, drop the sky
-    flip = bool(train and data_cfg.flip_prob > 0 and (rng or random).random() < data_cfg.flip_prob)
-    d = data_cfg.pad_divisor
-    padded = (math.ceil(cropped[0] / d) * d, math.ceil(cropped[1] / d) * d)
+    flip = bool(train and data_cfg.flip_prob > 0 and rng.random() < data_cfg.flip_prob)
     return ImageGeometry(tuple(source_hw), resized, left, top, cropped, padded, flip)
 
 
