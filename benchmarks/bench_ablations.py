@@ -397,8 +397,9 @@ def _merge(spec: str, out: Path) -> int:
             for variant, row in found.items():
                 if variant in rows:
                     raise UserError(f"--merge: variant {variant!r} is in both {rows[variant]['source']} and {path}")
-                note = {"note": table["note"]} if isinstance(table.get("note"), str) else {}
-                rows[variant] = {**row, "source": str(path), **note}
+                # a row of a table merged before keeps where it came from and its own note
+                note = {"note": table["note"]} if isinstance(table.get("note"), str) and "note" not in row else {}
+                rows[variant] = {**row, "source": row.get("source", str(path)), **note}
             for key in meta:
                 if table.get(key) is not None and table[key] not in meta[key]:
                     meta[key].append(table[key])

@@ -139,6 +139,12 @@ def test_merge_joins_the_rows_of_several_tables_and_refuses_a_variant_twice(tmp_
     assert "| lss | 0.100 ± 0.010 |" in text and "car AP@2m" in text.splitlines()[0]
     assert (tmp_path / "m" / "ablations.png").stat().st_size > 0
     assert not (tmp_path / "m" / "world").exists()  # nothing trained, no world made
+    d = tmp_path / "d.json"
+    d.write_text(json.dumps({"epochs": 8, "note": "this session", "rows": {"half-eyes": _row(0.15)}}))
+    assert run("--merge", f"{tmp_path / 'm' / 'ablations.json'},{d}", "--out", str(tmp_path / "m2")) == 0
+    again = json.loads((tmp_path / "m2" / "ablations.json").read_text())["rows"]  # a merged table merged again
+    assert again["lss"]["source"] == str(b) and again["oft"]["note"] == "from the README" and "note" not in again["lss"]
+    assert again["half-eyes"]["source"] == str(d) and again["half-eyes"]["note"] == "this session"
 
     c = tmp_path / "c.json"
     c.write_text(json.dumps({"epochs": 4, "rows": {"half-eyes": _row(0.1)}}))
