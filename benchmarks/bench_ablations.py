@@ -49,6 +49,17 @@ And one on how the model generalises (README "Why cars fail": on its own trainin
 far objects, on new scenes not):
     resize-jitter     every training image resized by a further U(JITTER) (intrinsics following), cut or
                       padded back to evaluation's size (BEVDet's image-view scale augmentation)
+
+Two on the one setting of the loop no earlier table varied, the learning rate (the whole schedule scaled,
+warm-up, cosine and its floor, every group alike):
+    lr-x2             twice the preset's train.lr and train.min_lr
+    lr-half           half of them
+
+And one on the heatmap targets (the issue's suspect "the heatmap radius"):
+    radius-1          the Gaussians' minimum radius 1 cell instead of the authors' 2 (at the tiny preset's
+                      1.5 m cells: 1.5 m and sigma 0.75 m, nearer the authors' 1.2 m and 0.5 m at their 0.6 m
+                      cells than 2 cells, 3 m and sigma 1.25 m; a car is 1.9 m wide, parked ones 2.7 m apart)
+    radius-1-car      the same for the car group only, every other group keeping the preset's radius
 """
 
 from __future__ import annotations
@@ -95,6 +106,10 @@ def variants(cfg) -> dict[str, list[str]]:
         "rings-x2-apart": [f"model.eyes.rings={2 * eyes.rings}", f"model.eyes.heights={list(PILLAR)}",
                            f"model.decoder.mvaa_points={len(PILLAR)}", "model.eyes.pillar=apart"],
         "resize-jitter": [f"data.resize_jitter={list(JITTER)}"],
+        "lr-x2": [f"train.lr={2 * cfg.train.lr}", f"train.min_lr={2 * cfg.train.min_lr}"],
+        "lr-half": [f"train.lr={cfg.train.lr / 2}", f"train.min_lr={cfg.train.min_lr / 2}"],
+        "radius-1": ["train.loss.min_radius=1"],
+        "radius-1-car": [f"train.loss.min_radius={[1, *cfg.train.loss.min_radius_of_group()[1:]]}"],
     }
 
 

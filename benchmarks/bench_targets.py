@@ -51,7 +51,7 @@ def loop_heatmaps(boxes: list[torch.Tensor], labels: list[torch.Tensor], grid: B
             if not (0 <= ix < w and 0 <= iy < h):
                 continue
             r = gaussian_radius(box[k:k + 1, 3] / grid.resolution, box[k:k + 1, 4] / grid.resolution, cfg.gaussian_overlap)
-            r = max(cfg.min_radius, int(r))
+            r = max(cfg.min_radius_of_class()[int(label[k])], int(r))
             sigma = (2 * r + 1) / 6
             ys, xs = torch.arange(-r, r + 1, dtype=torch.float32)[:, None], torch.arange(-r, r + 1, dtype=torch.float32)[None]
             gauss = torch.exp(-(xs**2 + ys**2) / (2 * sigma**2))

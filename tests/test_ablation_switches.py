@@ -21,7 +21,8 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     base_cfg = load_run_config("tiny")
     table = variants(base_cfg)
     assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "one-point", "half-eyes", "lss", "oft",
-                          "pillar-sum", "pillar-apart", "column-apart", "rings-x2", "rings-x2-apart", "resize-jitter"}
+                          "pillar-sum", "pillar-apart", "column-apart", "rings-x2", "rings-x2-apart", "resize-jitter",
+                          "lr-x2", "lr-half", "radius-1", "radius-1-car"}
     configs = {name: load_run_config("tiny", overrides) for name, overrides in table.items()}
     models = {name: build_model(cfg) for name, cfg in configs.items()}
     base = models["ego3rt"]
@@ -43,6 +44,20 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     assert all(l.mvaa.points == 4 and l.mvaa.groups == 4 for l in layers(both))
     assert configs["resize-jitter"].data.resize_jitter[0] < 1 < configs["resize-jitter"].data.resize_jitter[1]
     assert configs["resize-jitter"].model == base_cfg.model and base_cfg.data.resize_jitter == (1.0, 1.0)
+    for name, factor in (("lr-x2", 2.0), ("lr-half", 0.5)):  # the whole schedule scaled, nothing else
+        train = configs[name].train
+        assert (train.lr, train.min_lr) == (factor * base_cfg.train.lr, factor * base_cfg.train.min_lr)
+        assert configs[name].model == base_cfg.model and configs[name].data == base_cfg.data
+        assert {k: v for k, v in vars(train).items() if k not in ("lr", "min_lr")} == \
+            {k: v for k, v in vars(base_cfg.train).items() if k not in ("lr", "min_lr")}
+    radius = configs["radius-1"].train
+    assert radius.loss.min_radius == 1 < base_cfg.train.loss.min_radius and configs["radius-1"].model == base_cfg.model
+    assert {k: v for k, v in vars(radius.loss).items() if k != "min_radius"} == \
+        {k: v for k, v in vars(base_cfg.train.loss).items() if k != "min_radius"}
+    car_only = configs["radius-1-car"].train.loss
+    assert car_only.min_radius_of_group() == (1, *base_cfg.train.loss.min_radius_of_group()[1:])
+    assert {k: v for k, v in vars(car_only).items() if k != "min_radius"} == \
+        {k: v for k, v in vars(base_cfg.train.loss).items() if k != "min_radius"}
     assert isinstance(models["lss"].lift, LiftSplat) and models["lss"].decoder is None and models["lss"].eyes is None
     assert isinstance(models["oft"].lift, OrthographicFeatures) and models["oft"].decoder is None
     for name, groups in (("pillar-sum", 1), ("pillar-apart", 4)):

@@ -7,6 +7,8 @@ import pytest
 from ego3rt.config import load_run_config
 from ego3rt.errors import UserError
 
+RADII = ("a number of cells >= 0, or one per task group (car, truck+construction_vehicle, bus+trailer, pedestrian, "
+         "motorcycle+bicycle, barrier+traffic_cone)")
 BAD = [
     ("model.image_encoder.heads=3", "model.image_encoder.heads", "a divisor of model.embed_dim = 64, got 3"),
     ("model.decoder.self_heads=5", "model.decoder.self_heads", "a divisor of model.embed_dim = 64, got 5"),
@@ -33,6 +35,10 @@ BAD = [
     ("train.seed=-1", "train.seed", "an integer >= 0, got -1"),
     ("train.workers=-2", "train.workers", "an integer >= -1, got -2"),
     ("train.loss.seg_weights=[1, 1, -1, 1, 1]", "train.loss.seg_weights", ""),  # LossConfig words its own range
+    ("train.loss.min_radius=-1", "train.loss.min_radius", f"{RADII}, got -1"),
+    ("train.loss.min_radius=[1, 2]", "train.loss.min_radius", f"{RADII}, got [1, 2]"),
+    ("train.loss.min_radius=[1, 2, 2, 2, 2, -1]", "train.loss.min_radius", f"{RADII}, got [1, 2, 2, 2, 2, -1]"),
+    ("train.loss.min_radius=1.5", "train.loss.min_radius", "int or tuple, got 1.5"),
     ("eval.batch_size=0", "eval.batch_size", "a positive integer, got 0"),
     ("eval.max_boxes_per_sample=501", "eval.max_boxes_per_sample", "at most 500"),
     ("eval.seg_threshold=0", "eval.seg_threshold", "a number in (0, 1), got 0.0"),

@@ -140,19 +140,23 @@ def test_bad_shapes_raise():
         build_targets([torch.zeros(1, 9)], [torch.tensor([10])], GRID, LossConfig())
 
 
-def test_heatmaps_equal_a_per_object_window_loop():
-    """Vectorised drawing == one Gaussian window per object, clipped at the borders (mmdet3d's way)."""
+@pytest.mark.parametrize("least", [2, (1, 2, 3, 0, 2, 1)], ids=["one-radius", "per-group"])
+def test_heatmaps_equal_a_per_object_window_loop(least):
+    """Vectorised drawing == one Gaussian window per object, clipped at the borders (mmdet3d's way),
+    with one least radius for all, or one per task group."""
     h, w = GRID.shape
     boxes = random_boxes(40, GRID, seed=6)
     labels = torch.randint(0, 10, (40,), generator=torch.Generator().manual_seed(6))
-    cfg = LossConfig()
+    cfg = LossConfig(min_radius=least)
     targets = build_targets([boxes], [labels], GRID, cfg)
     cells, _, _ = box_coder.encode(boxes, GRID)
     from ego3rt.train.targets import LOCAL_INDEX, TASK_OF_CLASS
 
     expected = [torch.zeros(len(g), h, w) for g in TASK_GROUPS]
     for k in range(len(boxes)):
-        r = max(cfg.min_radius, int(gaussian_radius(boxes[k:k + 1, 3] / 0.6, boxes[k:k + 1, 4] / 0.6, 0.1)))
+        group = TASK_OF_CLASS[int(labels[k])]
+        r = max(least if isinstance(least, int) else least[group],
+                int(gaussian_radius(boxes[k:k + 1, 3] / 0.6, boxes[k:k + 1, 4] / 0.6, 0.1)))
         ix, iy = cells[k].tolist()
         heat = expected[TASK_OF_CLASS[int(labels[k])]][LOCAL_INDEX[int(labels[k])]]
         for j in range(max(iy - r, 0), min(iy + r + 1, h)):

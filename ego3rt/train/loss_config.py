@@ -10,7 +10,7 @@ import difflib
 from dataclasses import dataclass
 from typing import Literal
 
-from ego3rt.classes import MAP_CLASSES, NMS_RADII, TASK_GROUPS
+from ego3rt.classes import DETECTION_CLASSES, MAP_CLASSES, NMS_RADII, TASK_GROUPS
 
 
 def group_name(group: tuple[str, ...]) -> str:
@@ -18,12 +18,19 @@ def group_name(group: tuple[str, ...]) -> str:
     return "+".join(group)
 
 
+def _listed(value):
+    """A config value as the user wrote it: tuples as lists."""
+    return list(value) if isinstance(value, tuple) else value
+
+
 @dataclass(frozen=True)
 class LossConfig:
     """Heatmap targets, Gaussian focal loss, L1 box loss, attribute CE and map BCE."""
 
     gaussian_overlap: float = 0.1
-    min_radius: int = 2
+    # cells; one number for every task group, or (ours) one per group of ego3rt.classes.TASK_GROUPS
+    # (car, truck+construction_vehicle, bus+trailer, pedestrian, motorcycle+bicycle, barrier+traffic_cone)
+    min_radius: int | tuple[int, ...] = 2
     max_objects: int = 500  # per task group and sample; further objects get no target
     focal_alpha: float = 2.0
     focal_gamma: float = 4.0
@@ -50,8 +57,21 @@ class LossConfig:
             if len(values) != len(MAP_CLASSES) or min(values) < 0:
                 raise ValueError(f"train.loss.{name}: expected {len(MAP_CLASSES)} non-negative numbers "
                                  f"({', '.join(MAP_CLASSES)}), got {list(values)}")
-        if not 0 < self.gaussian_overlap < 1 or self.min_radius < 0 or self.max_objects < 1:
-            raise ValueError(f"LossConfig: expected 0 < gaussian_overlap < 1, min_radius >= 0, max_objects >= 1, got {self}")
+        if not 0 < self.gaussian_overlap < 1 or self.max_objects < 1:
+            raise ValueError(f"LossConfig: expected 0 < gaussian_overlap < 1, max_objects >= 1, got {self}")
+        radii = (self.min_radius,) if isinstance(self.min_radius, int) else self.min_radius
+        if (not isinstance(self.min_radius, int) and len(radii) != len(TASK_GROUPS)) or min(radii, default=-1) < 0:
+            raise ValueError(f"train.loss.min_radius: expected a number of cells >= 0, or one per task group "
+                             f"({', '.join(group_name(g) for g in TASK_GROUPS)}), got {_listed(self.min_radius)}")
+
+    def min_radius_of_group(self) -> tuple[int, ...]:
+        """The least Gaussian radius (cells) of every task group, in TASK_GROUPS order."""
+        return (self.min_radius,) * len(TASK_GROUPS) if isinstance(self.min_radius, int) else self.min_radius
+
+    def min_radius_of_class(self) -> tuple[int, ...]:
+        """The least Gaussian radius (cells) of every class, in DETECTION_CLASSES order."""
+        group_of = {name: t for t, group in enumerate(TASK_GROUPS) for name in group}
+        return tuple(self.min_radius_of_group()[group_of[name]] for name in DETECTION_CLASSES)
 
 
 @dataclass(frozen=True)

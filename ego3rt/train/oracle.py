@@ -42,7 +42,7 @@ def oracle_heads(boxes: Tensor, labels: Tensor, scores: Tensor, grid: BevGrid, c
     cells, code, inside = box_coder.encode(boxes.float(), grid)
     code = torch.nan_to_num(code, nan=0.0)
     radius = gaussian_radius(boxes[:, L].float() / grid.resolution, boxes[:, W].float() / grid.resolution, cfg.gaussian_overlap)
-    radius = radius.to(torch.long).clamp(min=cfg.min_radius)
+    radius = torch.maximum(radius.to(torch.long), torch.tensor(cfg.min_radius_of_class())[labels])
     sigma = (2 * radius + 1).float() / 6
     ys, xs = torch.arange(h)[None, :, None], torch.arange(w)[None, None, :]
     out = []

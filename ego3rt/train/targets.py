@@ -121,7 +121,8 @@ def build_targets(
         task = torch.tensor(TASK_OF_CLASS, device=box.device)[label]
         local = torch.tensor(LOCAL_INDEX, device=box.device)[label]
         radius = gaussian_radius(box[:, L].float() / grid.resolution, box[:, W].float() / grid.resolution, cfg.gaussian_overlap)
-        radius = radius.to(torch.long).clamp(min=cfg.min_radius)  # int() truncation, as CenterPoint
+        least = torch.tensor(cfg.min_radius_of_class(), device=box.device)[label]
+        radius = torch.maximum(radius.to(torch.long), least)  # int() truncation, as CenterPoint
         for t, group in enumerate(TASK_GROUPS):
             keep = torch.nonzero((task == t) & inside).flatten()[: cfg.max_objects]
             heat = draw_heatmap(local[keep], cells[keep], radius[keep], len(group), (h, w))
