@@ -13,8 +13,9 @@ the tiny shapes and at the main preset's shapes, side by side in the same run. W
 benchmark resumes where it stopped (one trained with other values of the keys set here is refused).
 ``--speed-only`` times the variants without training any (Ego3RT always among them, as the reference
 of the ratios) and writes ``speed.json`` and ``speed.md``. ``--merge A.json,B.json`` trains nothing:
-it joins the rows of earlier ``ablations.json`` files (each variant in one of them) into one table
-and plot in ``--out``, for a table measured over several invocations or machines.
+it joins the rows of earlier ``ablations.json`` files into one table and plot in ``--out``, for a
+table measured over several invocations or machines; a variant trained in several of them, one seed
+each (one run per lane), becomes one row of all its seeds (no seed may be in two files).
 
 Besides the devkit's summary (mAP, NDS, mATE, mAOE) and the map IoU, every row has the car AP, the
 car AP at the devkit's 2 m threshold and the mAP of the objects 30-50 m from the ego (README "Why
@@ -390,8 +391,38 @@ def _write_table(out: Path, table: dict) -> None:
     print(f"wrote {out / 'ablations.json'}, {out / 'ablations.md'}, {out / 'ablations.png'}")
 
 
+def _join_seeds(first: dict, second: dict, variant: str, path: Path) -> dict:
+    """One row of ``variant`` from two rows of other seeds: runs joined in seed order, mean and spread anew."""
+    from ego3rt.errors import UserError
+
+    seeds_a, seeds_b = first.get("seeds"), second.get("seeds")
+    if not isinstance(seeds_a, list) or not isinstance(seeds_b, list) or set(seeds_a) & set(seeds_b):
+        raise UserError(f"--merge: variant {variant!r} is in both {first['source']} and {path}"
+                        + (f" with seed(s) {sorted(set(seeds_a) & set(seeds_b))} in both" if
+                           isinstance(seeds_a, list) and isinstance(seeds_b, list) else ""))
+    if first.get("parameters") != second.get("parameters"):
+        raise UserError(f"--merge: variant {variant!r} has {first.get('parameters')} parameters in {first['source']} "
+                        f"and {second.get('parameters')} in {path}: not one variant")
+    order = sorted(range(len(seeds_a) + len(seeds_b)), key=lambda i: [*seeds_a, *seeds_b][i])
+    joined = {"parameters": first.get("parameters"), "source": f"{first['source']} + {second['source']}",
+              "seeds": sorted([*seeds_a, *seeds_b])}
+    for key in first.keys() & second.keys():
+        a, b = first[key], second[key]
+        if isinstance(a, dict) and isinstance(b, dict) and "runs" in a and "runs" in b:
+            if len(a["runs"]) == len(seeds_a) and len(b["runs"]) == len(seeds_b):
+                values = [[*a["runs"], *b["runs"]][i] for i in order]
+            else:  # a run that did not measure this key: the seed order cannot be kept, the values can
+                values = [*a["runs"], *b["runs"]]
+            joined[key] = {"mean": statistics.fmean(values) if values else float("nan"),
+                           "spread": (max(values) - min(values)) if values else float("nan"), "runs": values}
+    if "note" in first or "note" in second:
+        joined["note"] = " + ".join(dict.fromkeys(n for n in (first.get("note"), second.get("note")) if n))
+    return joined
+
+
 def _merge(spec: str, out: Path) -> int:
-    """``--merge``: one table of the rows of several ``ablations.json`` files, each variant from one file."""
+    """``--merge``: one table of the rows of several ``ablations.json`` files; a variant in more than one
+    of them has its runs joined, when the files name their seeds and no seed is in two of them."""
     from ego3rt.errors import UserError
 
     from ego3rt.outputs import check_output_dir
@@ -410,11 +441,12 @@ def _merge(spec: str, out: Path) -> int:
             except (OSError, ValueError, KeyError, TypeError) as error:
                 raise UserError(f"--merge: {path}: expected an ablations.json written by this benchmark ({error})") from None
             for variant, row in found.items():
-                if variant in rows:
-                    raise UserError(f"--merge: variant {variant!r} is in both {rows[variant]['source']} and {path}")
-                # a row of a table merged before keeps where it came from and its own note
+                # a row of a table merged before keeps where it came from, its own note and its seeds
                 note = {"note": table["note"]} if isinstance(table.get("note"), str) and "note" not in row else {}
-                rows[variant] = {**row, "source": row.get("source", str(path)), **note}
+                seeds = table.get("seeds")  # a table merged before lists the lists of its parts: not one row's
+                seeds = seeds if isinstance(seeds, list) and all(type(x) is int for x in seeds) else None
+                row = {**row, "source": row.get("source", str(path)), "seeds": row.get("seeds", seeds), **note}
+                rows[variant] = _join_seeds(rows[variant], row, variant, path) if variant in rows else row
             for key in meta:
                 if table.get(key) is not None and table[key] not in meta[key]:
                     meta[key].append(table[key])

@@ -175,6 +175,37 @@ def test_merge_joins_the_rows_of_several_tables_and_refuses_a_variant_twice(tmp_
     assert capsys.readouterr().err.strip() == f"error: --out {a}: exists and is not a folder"
 
 
+def test_merge_joins_one_variant_trained_one_seed_per_file(tmp_path: Path, monkeypatch, capsys) -> None:
+    import json
+
+    import bench_ablations
+
+    one = lambda v: {"mean": v, "spread": 0.0, "runs": [v]}  # noqa: E731
+    row = lambda v: {**{k: one(v) for k in ("mAP", "NDS", "car AP")}, "parameters": 7}  # noqa: E731
+    paths = []
+    for seed, m_ap in ((1, 0.3), (0, 0.2), (2, 0.25)):  # written in another order than the seeds'
+        paths.append(tmp_path / f"s{seed}.json")
+        paths[-1].write_text(json.dumps({"config": "tiny", "seeds": [seed], "epochs": 8, "rows": {"lss": row(m_ap)}}))
+    run = lambda *argv: (monkeypatch.setattr(sys, "argv", ["bench_ablations.py", *argv]), bench_ablations.main())[1]  # noqa: E731
+    assert run("--merge", ",".join(map(str, paths[:2])), "--out", str(tmp_path / "m")) == 0
+    joined = json.loads((tmp_path / "m" / "ablations.json").read_text())["rows"]["lss"]
+    assert joined["seeds"] == [0, 1] and joined["mAP"]["runs"] == [0.2, 0.3]  # in seed order
+    assert joined["mAP"]["mean"] == pytest.approx(0.25) and joined["mAP"]["spread"] == pytest.approx(0.1)
+    assert joined["parameters"] == 7 and joined["source"] == f"{paths[0]} + {paths[1]}"
+    # a joined table joined again with a third seed
+    assert run("--merge", f"{tmp_path / 'm' / 'ablations.json'},{paths[2]}", "--out", str(tmp_path / "m3")) == 0
+    three = json.loads((tmp_path / "m3" / "ablations.json").read_text())["rows"]["lss"]
+    assert three["seeds"] == [0, 1, 2] and three["mAP"]["runs"] == [0.2, 0.3, 0.25]
+    # the same seed twice, or another model under the same name, is refused
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"config": "tiny", "seeds": [3], "epochs": 8, "rows": {"lss": {**row(0.1), "parameters": 8}}}))
+    for spec, message in ((f"{paths[0]},{paths[0]}", "with seed(s) [1] in both"), (f"{paths[0]},{other}", "not one variant")):
+        assert run("--merge", spec, "--out", str(tmp_path / "bad")) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: --merge: variant 'lss'") and message in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "bad").exists()
+
+
 def test_distance_scalars_read_the_car_and_range_breakdown() -> None:
     from bench_ablations import _distance
 
