@@ -45,6 +45,11 @@ One of ours on the density of the eyes along the rays (README "Why cars fail": d
     rings-x2          twice the rings, as many rays (the tiny preset: 1.8 m between rings instead of 3.6 m,
                       about the 1.5 m of the BEV cells, where OFT reads one column per cell)
     rings-x2-apart    rings-x2 and pillar-apart together (the two that placed cars better)
+    eyes-x4           twice the rings and twice the rays (the tiny preset: 40 x 128 eyes, 1.8 m between rings,
+                      1.5 m between rays at 30 m)
+
+One on the BEV cells (README "Car peaks one cell off": a peak one cell off decodes a cell off):
+    finer-cells       detection cells 2/3 the preset's (the tiny preset: 1.0 m, 102 x 102, instead of 1.5 m)
 
 And one on how the model generalises (README "Why cars fail": on its own training samples it places
 far objects, on new scenes not):
@@ -109,6 +114,8 @@ def variants(cfg) -> dict[str, list[str]]:
         "rings-x2": [f"model.eyes.rings={2 * eyes.rings}"],
         "rings-x2-apart": [f"model.eyes.rings={2 * eyes.rings}", f"model.eyes.heights={list(PILLAR)}",
                            f"model.decoder.mvaa_points={len(PILLAR)}", "model.eyes.pillar=apart"],
+        "eyes-x4": [f"model.eyes.rings={2 * eyes.rings}", f"model.eyes.rays={2 * eyes.rays}"],
+        "finer-cells": [f"grid.det_resolution={round(cfg.grid.det_resolution * 2 / 3, 6)}"],
         "resize-jitter": [f"data.resize_jitter={list(JITTER)}"],
         "lr-x2": [f"train.lr={2 * cfg.train.lr}", f"train.min_lr={2 * cfg.train.min_lr}"],
         "lr-half": [f"train.lr={cfg.train.lr / 2}", f"train.min_lr={cfg.train.min_lr / 2}"],

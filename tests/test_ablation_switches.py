@@ -21,8 +21,8 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     base_cfg = load_run_config("tiny")
     table = variants(base_cfg)
     assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "one-point", "half-eyes", "lss", "oft",
-                          "pillar-sum", "pillar-apart", "column-apart", "rings-x2", "rings-x2-apart", "resize-jitter",
-                          "lr-x2", "lr-half", "radius-1", "radius-1-car", "reg-window-1"}
+                          "pillar-sum", "pillar-apart", "column-apart", "rings-x2", "rings-x2-apart", "eyes-x4",
+                          "finer-cells", "resize-jitter", "lr-x2", "lr-half", "radius-1", "radius-1-car", "reg-window-1"}
     configs = {name: load_run_config("tiny", overrides) for name, overrides in table.items()}
     models = {name: build_model(cfg) for name, cfg in configs.items()}
     base = models["ego3rt"]
@@ -39,6 +39,11 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     assert models["half-eyes"].eyes.shape == (base.eyes.shape[0], base.eyes.shape[1] // 2)
     assert models["rings-x2"].eyes.shape == (2 * base.eyes.shape[0], base.eyes.shape[1])
     assert models["rings-x2"].eyes.polar.ring_spacing == base.eyes.polar.ring_spacing / 2
+    assert models["eyes-x4"].eyes.shape == (2 * base.eyes.shape[0], 2 * base.eyes.shape[1])
+    finer = configs["finer-cells"]
+    assert finer.grid.det_resolution == pytest.approx(base_cfg.grid.det_resolution * 2 / 3)
+    assert finer.grid.det.shape == tuple(round(1.5 * n) for n in base_cfg.grid.det.shape) and finer.grid.seg == base_cfg.grid.seg
+    assert finer.model == base_cfg.model and finer.train == base_cfg.train and finer.eval == base_cfg.eval
     both = models["rings-x2-apart"]
     assert both.eyes.traced.shape == (2 * base.eyes.positions.shape[0], 4, 3)
     assert all(l.mvaa.points == 4 and l.mvaa.groups == 4 for l in layers(both))
