@@ -29,6 +29,9 @@ Variants (one change each against the preset):
     rect-grid         a rectangular grid of as many eyes, no polar attention (which needs rays)
     no-polar-attn     polar grid without the polar attention
     fixed-offsets     MVAA offsets b only, not conditioned on the eye (paper: "adaptive?")
+    offsets-quarter   ours: MVAA's initial offsets b a quarter of the authors' (0.25 and 0.5 cells of each
+                      level instead of 1 and 2: at stride 32 a cell is 32 px, and the ground from 26 to 52 m
+                      lies in 8 px of the front camera, so the authors' b reads far objects from near eyes)
     one-point         N_point = 1 per view and scale
     half-eyes         half the rays of eyes
     lss               Lift-Splat instead of the eyes (lifting image features forward)
@@ -40,6 +43,7 @@ height per (view, scale, head):
     pillar-apart      each height's readings weighted and summed on their own, then the heights'
                       features concatenated and collapsed by a learned linear layer (as OFT's column)
     column-apart      pillar-apart at the heights of OFT's column (model.oft.heights), one point each
+    quarter-apart     pillar-apart and offsets-quarter together (the two that placed cars better)
 
 One of ours on the density of the eyes along the rays (README "Why cars fail": distance, not direction):
     rings-x2          twice the rings, as many rays (the tiny preset: 1.8 m between rings instead of 3.6 m,
@@ -102,6 +106,7 @@ def variants(cfg) -> dict[str, list[str]]:
                       "model.decoder.polar_attention=false"],
         "no-polar-attn": ["model.decoder.polar_attention=false"],
         "fixed-offsets": ["model.decoder.adaptive_offsets=false"],
+        "offsets-quarter": [f"model.decoder.offset_scale={cfg.model.decoder.offset_scale / 4}"],
         "one-point": ["model.decoder.mvaa_points=1"],
         "half-eyes": [f"model.eyes.rays={max(eyes.rays // 2, 2)}"],
         "lss": ["model.view_transform=lss"],
@@ -111,6 +116,9 @@ def variants(cfg) -> dict[str, list[str]]:
                          "model.eyes.pillar=apart"],
         "column-apart": [f"model.eyes.heights={list(cfg.model.oft.heights)}",
                          f"model.decoder.mvaa_points={len(cfg.model.oft.heights)}", "model.eyes.pillar=apart"],
+        "quarter-apart": [f"model.decoder.offset_scale={cfg.model.decoder.offset_scale / 4}",
+                          f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}",
+                          "model.eyes.pillar=apart"],
         "rings-x2": [f"model.eyes.rings={2 * eyes.rings}"],
         "rings-x2-apart": [f"model.eyes.rings={2 * eyes.rings}", f"model.eyes.heights={list(PILLAR)}",
                            f"model.decoder.mvaa_points={len(PILLAR)}", "model.eyes.pillar=apart"],

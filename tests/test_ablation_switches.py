@@ -20,8 +20,8 @@ from bench_ablations import _check_reusable, variants  # noqa: E402
 def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     base_cfg = load_run_config("tiny")
     table = variants(base_cfg)
-    assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "one-point", "half-eyes", "lss", "oft",
-                          "pillar-sum", "pillar-apart", "column-apart", "rings-x2", "rings-x2-apart", "eyes-x4",
+    assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "offsets-quarter", "one-point", "half-eyes", "lss", "oft",
+                          "pillar-sum", "pillar-apart", "column-apart", "quarter-apart", "rings-x2", "rings-x2-apart", "eyes-x4",
                           "finer-cells", "resize-jitter", "lr-x2", "lr-half", "radius-1", "radius-1-car", "reg-window-1"}
     configs = {name: load_run_config("tiny", overrides) for name, overrides in table.items()}
     models = {name: build_model(cfg) for name, cfg in configs.items()}
@@ -35,6 +35,18 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     assert abs(rect.eyes.shape[0] * rect.eyes.shape[1] - base.eyes.shape[0] * base.eyes.shape[1]) <= 0.05 * base.eyes.shape[0] * base.eyes.shape[1]
     assert models["no-polar-attn"].eyes.layout == "polar" and all(l.polar_attention is None for l in layers(models["no-polar-attn"]))
     assert all(l.mvaa.sampling_offsets is None for l in layers(models["fixed-offsets"]))
+    quarter = models["offsets-quarter"]  # the initial offsets b only, a quarter as far out; same shapes, same rest
+    for a, b in zip(layers(base), layers(quarter)):
+        assert torch.allclose(b.mvaa.sampling_offsets.bias, a.mvaa.sampling_offsets.bias / 4)
+        assert a.mvaa.sampling_offsets.bias.abs().max() > 0
+    assert configs["offsets-quarter"].model.decoder.offset_scale == base_cfg.model.decoder.offset_scale / 4
+    assert {k: v for k, v in vars(configs["offsets-quarter"].model.decoder).items() if k != "offset_scale"} == \
+        {k: v for k, v in vars(base_cfg.model.decoder).items() if k != "offset_scale"}
+    assert configs["offsets-quarter"].train == base_cfg.train and configs["offsets-quarter"].grid == base_cfg.grid
+    both_cars = configs["quarter-apart"].model  # exactly the two variants' changes together
+    assert both_cars.decoder == configs["pillar-apart"].model.decoder.__class__(
+        **{**vars(configs["pillar-apart"].model.decoder), "offset_scale": base_cfg.model.decoder.offset_scale / 4})
+    assert both_cars.eyes == configs["pillar-apart"].model.eyes and configs["quarter-apart"].train == base_cfg.train
     assert all(l.mvaa.points == 1 for l in layers(models["one-point"]))
     assert models["half-eyes"].eyes.shape == (base.eyes.shape[0], base.eyes.shape[1] // 2)
     assert models["rings-x2"].eyes.shape == (2 * base.eyes.shape[0], base.eyes.shape[1])

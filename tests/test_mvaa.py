@@ -86,6 +86,19 @@ def make_case(dtype=torch.float32, adaptive=True, seed=0, heights=None, points=2
 
 
 @pytest.mark.parametrize("adaptive", [True, False])
+def test_offset_scale_moves_the_initial_samples_toward_the_projection(adaptive: bool) -> None:
+    """Untrained (zero weights on the eye), point k of head h samples at ref + scale * b[h, k] cells of each level."""
+    heads, views, scales, points = 4, 3, 2, 2
+    query = torch.randn(5, 8)
+    pattern = offset_bias_pattern(heads, points)  # h k 2, |b_k|_inf = k
+    for scale in (1.0, 0.25):
+        m = MVAA(8, heads=heads, views=views, scales=scales, points=points, adaptive_offsets=adaptive, offset_scale=scale)
+        offsets = m._offsets(query).reshape(5, views, heads, scales, points, 2)
+        expected = (scale * pattern)[None, None, :, None].expand_as(offsets)
+        assert torch.allclose(offsets, expected), scale
+
+
+@pytest.mark.parametrize("adaptive", [True, False])
 def test_sparse_equals_dense_equals_loop(adaptive: bool) -> None:
     m, query, reference, attend, features = make_case(adaptive=adaptive)
     sparse = m(query, reference, attend, features)

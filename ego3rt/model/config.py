@@ -111,6 +111,9 @@ class DecoderConfig:
     mvaa_heads: int = 8
     mvaa_points: int = 3
     adaptive_offsets: bool = True  # False: the ablation with fixed offsets b (no W y)
+    # ours: the initial offsets b (Deformable DETR's pattern, point k of a head k cells of each level out along
+    # its direction) times this; 1 is the authors' init. Below 1 an eye starts reading near its own projection.
+    offset_scale: float = 1.0
     ffn_dim: int = 1024
     dropout: float = 0.0  # ours: the official decoder uses 0.1 in attention; 0 keeps forward deterministic
     max_views: int = 6  # offsets and weights are per camera slot, as in the official code (6 x 3 = 18 levels)
@@ -122,6 +125,7 @@ class DecoderConfig:
                  polar_heads=self.polar_heads, polar_qk_dim=self.polar_qk_dim, polar_v_dim=self.polar_v_dim,
                  mvaa_heads=self.mvaa_heads, mvaa_points=self.mvaa_points, ffn_dim=self.ffn_dim, max_views=self.max_views)
         in_range(0.0, 1.0, high_open=True, dropout=self.dropout)
+        in_range(0.0, math.inf, low_open=True, high_open=True, offset_scale=self.offset_scale)
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,8 @@ class DecoderLayer(nn.Module):
         self.norm_polar = nn.LayerNorm(dim) if cfg.polar_attention else None
         self.polar_attention = PolarAttention(dim, grid_shape[0], cfg.polar_heads, cfg.polar_qk_dim, cfg.polar_v_dim) if cfg.polar_attention else None
         self.norm_cross = nn.LayerNorm(dim)
-        self.mvaa = MVAA(dim, cfg.mvaa_heads, cfg.max_views, scales, cfg.mvaa_points, cfg.adaptive_offsets, groups)
+        self.mvaa = MVAA(dim, cfg.mvaa_heads, cfg.max_views, scales, cfg.mvaa_points, cfg.adaptive_offsets, groups,
+                         offset_scale=cfg.offset_scale)
         self.norm_ffn = nn.LayerNorm(dim)
         self.ffn = DepthwiseFFN(dim, cfg.ffn_dim, wrap)
         self.dropout = nn.Dropout(cfg.dropout)

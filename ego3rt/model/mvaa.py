@@ -45,7 +45,7 @@ from ego3rt.precision import at_least_fp32
 
 class MVAA(nn.Module):
     def __init__(self, dim: int, heads: int, views: int, scales: int, points: int, adaptive_offsets: bool = True,
-                 groups: int = 1) -> None:
+                 groups: int = 1, offset_scale: float = 1.0) -> None:
         super().__init__()
         if dim % heads:
             raise ValueError(f"dim: expected a multiple of heads={heads}, got {dim}")
@@ -54,7 +54,7 @@ class MVAA(nn.Module):
         self.dim, self.heads, self.views, self.scales, self.points = dim, heads, views, scales, points
         self.groups = groups
         per_view = heads * scales * points
-        bias = offset_bias_pattern(heads, points)[None, :, None].expand(views, -1, scales, -1, -1)  # t h l k 2
+        bias = offset_scale * offset_bias_pattern(heads, points)[None, :, None].expand(views, -1, scales, -1, -1)  # t h l k 2
         if adaptive_offsets:
             self.sampling_offsets = nn.Linear(dim, views * per_view * 2)
             nn.init.zeros_(self.sampling_offsets.weight)
