@@ -31,7 +31,7 @@ Variants (one change each against the preset):
     fixed-offsets     MVAA offsets b only, not conditioned on the eye (paper: "adaptive?")
     offsets-quarter   ours: MVAA's initial offsets b a quarter of the authors' (0.25 and 0.5 cells of each
                       level instead of 1 and 2: at stride 32 a cell is 32 px, and the ground from 26 to 52 m
-                      lies in 8 px of the front camera, so the authors' b reads far objects from near eyes)
+                      lies in 8 px of the front camera, so the authors' b can read far objects from near eyes)
     one-point         N_point = 1 per view and scale
     half-eyes         half the rays of eyes
     lss               Lift-Splat instead of the eyes (lifting image features forward)

@@ -20,8 +20,9 @@ from bench_ablations import _check_reusable, variants  # noqa: E402
 def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
     base_cfg = load_run_config("tiny")
     table = variants(base_cfg)
-    assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "offsets-quarter", "one-point", "half-eyes", "lss", "oft",
-                          "pillar-sum", "pillar-apart", "column-apart", "quarter-apart", "rings-x2", "rings-x2-apart", "eyes-x4",
+    assert set(table) == {"ego3rt", "rect-grid", "no-polar-attn", "fixed-offsets", "offsets-quarter", "one-point",
+                          "half-eyes", "lss", "oft", "pillar-sum", "pillar-apart", "column-apart", "quarter-apart",
+                          "rings-x2", "rings-x2-apart", "eyes-x4",
                           "finer-cells", "resize-jitter", "lr-x2", "lr-half", "radius-1", "radius-1-car", "reg-window-1"}
     configs = {name: load_run_config("tiny", overrides) for name, overrides in table.items()}
     models = {name: build_model(cfg) for name, cfg in configs.items()}
