@@ -100,29 +100,28 @@ def variants(cfg) -> dict[str, list[str]]:
     """Overrides of every variant, derived from the preset ``cfg`` (so any preset can be ablated)."""
     eyes = cfg.model.eyes
     side = round(math.sqrt(eyes.rings * eyes.rays))
+    apart = [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}", "model.eyes.pillar=apart"]
+    quarter = [f"model.decoder.offset_scale={cfg.model.decoder.offset_scale / 4}"]
+    rings_x2 = [f"model.eyes.rings={2 * eyes.rings}"]
     return {
         "ego3rt": [],
         "rect-grid": ["model.eyes.layout=rect", f"model.eyes.rings={side}", f"model.eyes.rays={side}",
                       "model.decoder.polar_attention=false"],
         "no-polar-attn": ["model.decoder.polar_attention=false"],
         "fixed-offsets": ["model.decoder.adaptive_offsets=false"],
-        "offsets-quarter": [f"model.decoder.offset_scale={cfg.model.decoder.offset_scale / 4}"],
+        "offsets-quarter": quarter,
         "one-point": ["model.decoder.mvaa_points=1"],
         "half-eyes": [f"model.eyes.rays={max(eyes.rays // 2, 2)}"],
         "lss": ["model.view_transform=lss"],
         "oft": ["model.view_transform=oft"],
         "pillar-sum": [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}"],
-        "pillar-apart": [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}",
-                         "model.eyes.pillar=apart"],
+        "pillar-apart": apart,
         "column-apart": [f"model.eyes.heights={list(cfg.model.oft.heights)}",
                          f"model.decoder.mvaa_points={len(cfg.model.oft.heights)}", "model.eyes.pillar=apart"],
-        "quarter-apart": [f"model.decoder.offset_scale={cfg.model.decoder.offset_scale / 4}",
-                          f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}",
-                          "model.eyes.pillar=apart"],
-        "rings-x2": [f"model.eyes.rings={2 * eyes.rings}"],
-        "rings-x2-apart": [f"model.eyes.rings={2 * eyes.rings}", f"model.eyes.heights={list(PILLAR)}",
-                           f"model.decoder.mvaa_points={len(PILLAR)}", "model.eyes.pillar=apart"],
-        "eyes-x4": [f"model.eyes.rings={2 * eyes.rings}", f"model.eyes.rays={2 * eyes.rays}"],
+        "quarter-apart": quarter + apart,
+        "rings-x2": rings_x2,
+        "rings-x2-apart": rings_x2 + apart,
+        "eyes-x4": rings_x2 + [f"model.eyes.rays={2 * eyes.rays}"],
         "finer-cells": [f"grid.det_resolution={round(cfg.grid.det_resolution * 2 / 3, 6)}"],
         "resize-jitter": [f"data.resize_jitter={list(JITTER)}"],
         "lr-x2": [f"train.lr={2 * cfg.train.lr}", f"train.min_lr={2 * cfg.train.min_lr}"],

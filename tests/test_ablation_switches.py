@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -45,8 +46,7 @@ def test_each_variant_changes_what_it_names_and_nothing_else() -> None:
         {k: v for k, v in vars(base_cfg.model.decoder).items() if k != "offset_scale"}
     assert configs["offsets-quarter"].train == base_cfg.train and configs["offsets-quarter"].grid == base_cfg.grid
     both_cars = configs["quarter-apart"].model  # exactly the two variants' changes together
-    assert both_cars.decoder == configs["pillar-apart"].model.decoder.__class__(
-        **{**vars(configs["pillar-apart"].model.decoder), "offset_scale": base_cfg.model.decoder.offset_scale / 4})
+    assert both_cars.decoder == replace(configs["pillar-apart"].model.decoder, offset_scale=base_cfg.model.decoder.offset_scale / 4)
     assert both_cars.eyes == configs["pillar-apart"].model.eyes and configs["quarter-apart"].train == base_cfg.train
     assert all(l.mvaa.points == 1 for l in layers(models["one-point"]))
     assert models["half-eyes"].eyes.shape == (base.eyes.shape[0], base.eyes.shape[1] // 2)
