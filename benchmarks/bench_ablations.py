@@ -100,7 +100,8 @@ def variants(cfg) -> dict[str, list[str]]:
     """Overrides of every variant, derived from the preset ``cfg`` (so any preset can be ablated)."""
     eyes = cfg.model.eyes
     side = round(math.sqrt(eyes.rings * eyes.rays))
-    apart = [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}", "model.eyes.pillar=apart"]
+    pillar = [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}"]
+    apart = [*pillar, "model.eyes.pillar=apart"]
     quarter = [f"model.decoder.offset_scale={cfg.model.decoder.offset_scale / 4}"]
     rings_x2 = [f"model.eyes.rings={2 * eyes.rings}"]
     return {
@@ -114,7 +115,7 @@ def variants(cfg) -> dict[str, list[str]]:
         "half-eyes": [f"model.eyes.rays={max(eyes.rays // 2, 2)}"],
         "lss": ["model.view_transform=lss"],
         "oft": ["model.view_transform=oft"],
-        "pillar-sum": [f"model.eyes.heights={list(PILLAR)}", f"model.decoder.mvaa_points={len(PILLAR)}"],
+        "pillar-sum": pillar,
         "pillar-apart": apart,
         "column-apart": [f"model.eyes.heights={list(cfg.model.oft.heights)}",
                          f"model.decoder.mvaa_points={len(cfg.model.oft.heights)}", "model.eyes.pillar=apart"],
