@@ -207,6 +207,31 @@ def test_segmentation_positive_weights_scale_the_positive_pixels_only():
         LossConfig(seg_pos_weights=(1.0, 2.0))
 
 
+def test_positive_weight_w_moves_the_half_probability_to_a_positive_rate_of_one_over_one_plus_w():
+    """The minimiser of the weighted BCE has odds w x the positive rate's odds, so a pixel whose positive rate
+    is p crosses the 0.5 threshold at p = 1 / (1 + w): what the tiny preset's seg_pos_weights rely on."""
+    positives = torch.tensor([12, 10, 30, 30, 20])  # of each class's 100 pixels
+    rate = positives / 100
+    pos = (9.0, 5.7, 3.0, 1.0, 2.3)
+    maps = (torch.arange(100)[None, None, :] < positives[None, :, None]).float()[..., None]  # 1 5 100 1
+    logit = torch.zeros(5, requires_grad=True)  # one free logit per class, shared by its pixels
+    optimiser = torch.optim.LBFGS([logit], lr=1.0, max_iter=200, tolerance_grad=1e-10, tolerance_change=1e-12)
+    loss_of = SegmentationLoss(LossConfig(seg_pos_weights=pos))
+
+    def closure():
+        optimiser.zero_grad()
+        loss = loss_of(logit[None, :, None, None].expand_as(maps), maps)["seg.total"]
+        loss.backward()
+        return loss
+
+    optimiser.step(closure)
+    w = torch.tensor(pos)
+    expected = w * rate / (w * rate + 1 - rate)
+    torch.testing.assert_close(torch.sigmoid(logit.detach()), expected, atol=1e-4, rtol=0)
+    # the rate at which each class's probability is 0.5
+    assert (torch.sigmoid(logit.detach()) > 0.5).tolist() == (rate > 1 / (1 + w)).tolist()
+
+
 def test_regression_window_adds_its_cells_by_their_weights_and_counts_objects_only():
     """box = 0.25 * sum over slots of weight * sum_c w_c |pred - code| / #objects, with the window's slots in."""
     boxes, labels, attributes = sample_batch()
