@@ -54,9 +54,11 @@ train:
   # With plain BCE the thin classes' probabilities stay under the 0.5 threshold that the IoU is read at
   # (their best thresholds were 0.10-0.30: mIoU 0.14 at 0.5). A weight w moves the loss's minimum from odds o
   # to w x o, so w = (1 - t) / t brings a best threshold t to 0.5; applied twice, from the thresholds of a
-  # second world's 90 samples (never the demo's split). Two seeds, three splits: mIoU 0.14-0.19 -> 0.35-0.38,
-  # mAP -0.019 and NDS -0.012 on the mean (README "The map at the 0.5 threshold"). Plain BCE: [1, 1, 1, 1, 1].
-  loss: {seg_pos_weights: [4.3, 7.7, 3.0, 31.0, 3.1]}
+  # second world's 90 samples (never the demo's split). A third time only for crossings and dividers, whose
+  # IoU fell to 0 one sweep step above their best (their probabilities stopped just short of 0.5): x1.5, the
+  # step below the best brought to 0.5. Two seeds, three splits: mIoU 0.14-0.19 -> 0.38-0.41, mAP -0.021 and
+  # NDS -0.014 on the mean (README "The map at the 0.5 threshold"). Plain BCE: [1, 1, 1, 1, 1].
+  loss: {seg_pos_weights: [4.3, 11.6, 3.0, 31.0, 4.6]}
 
 # 1.5 m cells. A learned car peak spreads over its neighbour cells (1.5 m away, diagonals 2.1 m), which
 # the authors' car radius (2.0 squared metres = 1.4 m, tuned for 0.6 m cells) does not reach: circle
