@@ -228,7 +228,7 @@ def test_positive_weight_w_moves_the_half_probability_to_a_positive_rate_of_one_
     w = torch.tensor(pos)
     expected = w * rate / (w * rate + 1 - rate)
     torch.testing.assert_close(torch.sigmoid(logit.detach()), expected, atol=1e-4, rtol=0)
-    # the rate at which each class's probability is 0.5
+    # so the probability is above 0.5 exactly where the positive rate is above 1 / (1 + w)
     assert (torch.sigmoid(logit.detach()) > 0.5).tolist() == (rate > 1 / (1 + w)).tolist()
 
 

@@ -50,14 +50,10 @@ train:
   warmup_steps: 40
   eval_every: 8
   log_every: 5
-  # ours: the BCE weight of each map class's positive pixels (drivable, ped crossing, walkway, carpark, divider).
-  # With plain BCE the thin classes' probabilities stay under the 0.5 threshold that the IoU is read at
-  # (their best thresholds were 0.10-0.30: mIoU 0.14 at 0.5). A weight w moves the loss's minimum from odds o
-  # to w x o, so w = (1 - t) / t brings a best threshold t to 0.5; applied twice, from the thresholds of a
-  # second world's 90 samples (never the demo's split). A third time only for crossings and dividers, whose
-  # IoU fell to 0 one sweep step above their best (their probabilities stopped just short of 0.5): x1.5, the
-  # step below the best brought to 0.5. Two seeds, three splits: mIoU 0.14-0.19 -> 0.38-0.41, mAP -0.021 and
-  # NDS -0.014 on the mean (README "The map at the 0.5 threshold"). Plain BCE: [1, 1, 1, 1, 1].
+  # ours: the BCE weight of each map class's positive pixels (drivable, ped crossing, walkway, carpark, divider),
+  # so that the IoU's fixed 0.5 threshold falls where each class's IoU peaks: a weight w puts the 0.5 probability
+  # at a positive rate of 1 / (1 + w). Read on a second world, never the demo's split; how, and what it costs:
+  # README "The map at the 0.5 threshold". Plain BCE: [1, 1, 1, 1, 1].
   loss: {seg_pos_weights: [4.3, 11.6, 3.0, 31.0, 4.6]}
 
 # 1.5 m cells. A learned car peak spreads over its neighbour cells (1.5 m away, diagonals 2.1 m), which
