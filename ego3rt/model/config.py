@@ -192,11 +192,15 @@ class DepthHeadConfig:
 
     Training only: it asks the shared image features to say how far each pixel's surface is, so an eye
     that reads a car's pixels from behind the car (every eye on the ray to it reads the same pixels)
-    can tell that the car stands nearer than itself. Not run at inference. Bins are
+    can tell that the car stands nearer than itself. Not run at inference unless ``gate``. Bins are
     depth_min + (k + 1/2) depth_step up to depth_max, as the lift-splat baseline's.
+
+    gate (ours): the head also runs at inference, and MVAA weighs each (eye, view) pair by the head's
+    probability that the eye is the surface its camera sees there (:mod:`ego3rt.model.depth_gate`).
     """
 
     enabled: bool = False
+    gate: bool = False
     level: int = 0  # image-feature level classified (0 = the finest, stride 8)
     depth_min: float = 1.0
     depth_max: float = 61.0
@@ -207,6 +211,8 @@ class DepthHeadConfig:
         if not 0 <= self.depth_min < self.depth_max or self.depth_step <= 0:
             raise ValueError(f"model.depth_head: expected 0 <= depth_min < depth_max and depth_step > 0, got "
                              f"[{self.depth_min}, {self.depth_max}] step {self.depth_step}")
+        if self.gate and not self.enabled:
+            raise ValueError("model.depth_head.gate: needs model.depth_head.enabled true (the gate reads the depth head), got enabled false")
         if self.bins < 2:
             raise ValueError(f"model.depth_head: expected at least 2 depth bins, got {self.bins} "
                              f"([{self.depth_min}, {self.depth_max}] step {self.depth_step})")
@@ -258,5 +264,8 @@ class ModelConfig:
         if self.depth_head.enabled and self.depth_head.level >= len(self.backbone.out_indices):
             raise ValueError(f"model.depth_head.level: expected a level below {len(self.backbone.out_indices)} "
                              f"(model.backbone.out_indices {list(self.backbone.out_indices)}), got {self.depth_head.level}")
+        if self.depth_head.gate and (self.view_transform != "ego3rt" or self.eyes.heights):
+            raise ValueError("model.depth_head.gate: needs model.view_transform 'ego3rt' and eyes at one height "
+                             f"(model.eyes.heights empty), got {self.view_transform!r} and heights {list(self.eyes.heights)}")
         if not (self.det_head or self.seg_head):
             raise ValueError("model.heads: expected det_head or seg_head (or both) to be true")

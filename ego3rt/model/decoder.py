@@ -55,9 +55,11 @@ class DecoderLayer(nn.Module):
         self.dropout = nn.Dropout(cfg.dropout)
         self.sparse = cfg.sparse
 
-    def forward(self, x: Tensor, pos: Tensor, grid_reference: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
+    def forward(self, x: Tensor, pos: Tensor, grid_reference: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor],
+                gate: Tensor | None = None) -> Tensor:
         """x (B, Q, C) eyes, Q = R*S in [i, c] order; pos (Q, C); grid_reference (B, Q, 2) unit (x=ray, y=ring)
-        of every eye on its own grid; reference (B, N, Q, 2) or (B, N, Q, Z, 2), attend (B, N, Q) from tracing; features L x (B, N, C, H_l, W_l)."""
+        of every eye on its own grid; reference (B, N, Q, 2) or (B, N, Q, Z, 2), attend (B, N, Q) from tracing;
+        features L x (B, N, C, H_l, W_l); gate (B, N, Q) MVAA's depth gate or None."""
         b, q, c = x.shape
         r, s = self.grid_shape
         y = self.norm_self(x)
@@ -66,7 +68,7 @@ class DecoderLayer(nn.Module):
             y = self.norm_polar(x).view(b, r, s, c)
             x = x + self.dropout(self.polar_attention(y).reshape(b, q, c))
         y = self.norm_cross(x)
-        x = x + self.dropout(self.mvaa(y + pos, reference, attend, features, dense=not self.sparse))
+        x = x + self.dropout(self.mvaa(y + pos, reference, attend, features, dense=not self.sparse, gate=gate))
         y = self._map(self.norm_ffn(x))
         return x + self.dropout(self.ffn(y).flatten(2).transpose(1, 2))
 
@@ -89,12 +91,13 @@ class BackTracingDecoder(nn.Module):
         yy, xx = torch.meshgrid(rings, rays, indexing="ij")
         self.register_buffer("grid_reference", torch.stack([xx, yy], -1).reshape(-1, 2), persistent=False)
 
-    def forward(self, content: Tensor, pos: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
-        """content, pos (Q, C); reference (B, N, Q, 2) or (B, N, Q, Z, 2); attend (B, N, Q) -> eyes (B, Q, C)."""
+    def forward(self, content: Tensor, pos: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor],
+                gate: Tensor | None = None) -> Tensor:
+        """content, pos (Q, C); reference (B, N, Q, 2) or (B, N, Q, Z, 2); attend (B, N, Q); gate (B, N, Q) or None -> eyes (B, Q, C)."""
         b = attend.shape[0]
         x = content[None].expand(b, -1, -1)
         grid_reference = self.grid_reference[None].expand(b, -1, -1).to(x.dtype)
         reference = reference.to(x.dtype)
         for layer in self.layers:
-            x = run_layer(layer, self.checkpoint, x, pos, grid_reference, reference, attend, features)
+            x = run_layer(layer, self.checkpoint, x, pos, grid_reference, reference, attend, features, gate)
         return self.norm(x)

@@ -11,6 +11,7 @@ from ego3rt.geometry.grid import BevGrid, warp_bev
 from ego3rt.model.bev_encoder import BevEncoder
 from ego3rt.model.config import ModelConfig
 from ego3rt.model.decoder import BackTracingDecoder
+from ego3rt.model.depth_gate import depth_gate
 from ego3rt.model.depth_head import DepthHead
 from ego3rt.model.eyes import ImaginaryEyes
 from ego3rt.model.heads import DetectionHead, SegmentationHead
@@ -25,7 +26,8 @@ from ego3rt.precision import at_least_fp32, full_precision
 class Ego3RTOutput:
     """polar (B, C, R, S) eye features (None for the lss / oft view transforms); bev (B, C, H, W) on the det grid (after the augmentation warp);
     det: one dict per task group (see :class:`DetectionHead`) or []; seg (B, 5, Hs, Ws) logits or None;
-    depth (B, N, D, h_l, w_l) depth-bin logits of the auxiliary depth head, in training mode only, else None.
+    depth (B, N, D, h_l, w_l) depth-bin logits of the auxiliary depth head, in training mode only, else None;
+    gate (B, N, Q) MVAA's depth gate of every (eye, view) pair (``model.depth_head.gate``), else None.
     All fp32, also when the model runs under bf16 autocast."""
 
     polar: Tensor | None
@@ -33,6 +35,7 @@ class Ego3RTOutput:
     det: list[dict[str, Tensor]]
     seg: Tensor | None
     depth: Tensor | None = None
+    gate: Tensor | None = None
 
 
 class Ego3RT(nn.Module):
@@ -66,11 +69,11 @@ class Ego3RT(nn.Module):
         """
         self._check(images, cameras, bev_from_aug, check)
         features = self.image_features(images, cameras.valid)                   # L x (b n c h_l w_l)
-        depth = None
-        if self.depth_head is not None and self.training:                       # auxiliary, training only
+        depth = gate = None
+        if self.depth_head is not None and (self.training or self.cfg.depth_head.gate):
             depth = self.depth_head(features[self.cfg.depth_head.level])        # b n d h_l w_l
         if self.lift is None:
-            polar = self.trace(features, cameras)                               # b c r s
+            polar, gate = self.trace(features, cameras, depth if self.cfg.depth_head.gate else None)  # b c r s, b n q
             with full_precision(images.device):
                 bev = self.eyes.to_bev(polar)                                   # b c h w
         else:
@@ -82,16 +85,21 @@ class Ego3RT(nn.Module):
         det = self.det_head(encoded) if self.det_head is not None else []
         seg = self.seg_head(encoded) if self.seg_head is not None else None
         det = [{name: at_least_fp32(x) for name, x in task.items()} for task in det]  # fp32, whatever autocast did
-        return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=None if seg is None else at_least_fp32(seg), depth=depth)
+        return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=None if seg is None else at_least_fp32(seg),
+                            depth=depth if self.training else None, gate=gate)
 
-    def trace(self, features: list[Tensor], cameras: CameraRig) -> Tensor:
+    def trace(self, features: list[Tensor], cameras: CameraRig, depth: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
         """The eyes traced back into the cameras and decoded: image features L x (B, N, C, h_l, w_l)
-        -> eye features (B, C, R, S) (polar [ring, ray], or the rect ablation's rows x columns)."""
+        -> eye features (B, C, R, S) (polar [ring, ray], or the rect ablation's rows x columns), and the
+        depth gate (B, N, Q) of depth-bin logits (B, N, D, h, w) (None without them)."""
+        gate = None
         with full_precision(cameras.valid.device):  # geometry in fp32, also under autocast
             reference, _, attend = trace_back(self.eyes.traced, cameras)        # b n q (z) 2, b n q
+            if depth is not None:
+                gate = depth_gate(depth, reference, self.eyes.depths(cameras), self.eyes.spacing / 2, self.cfg.depth_head)
         content, pos = self.eyes.content_and_position()                         # q c, q c
-        eyes = self.decoder(content, pos, reference, attend, features)          # b q c
-        return at_least_fp32(eyes.transpose(1, 2).unflatten(2, self.eyes.shape))
+        eyes = self.decoder(content, pos, reference, attend, features, gate)    # b q c
+        return at_least_fp32(eyes.transpose(1, 2).unflatten(2, self.eyes.shape)), gate
 
     def _check(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None, values: bool) -> None:
         b, n = cameras.batch_size, cameras.num_cameras

@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ego3rt.geometry.camera_rig import CameraRig
 from ego3rt.geometry.grid import BevGrid, PolarGrid, polar_to_bev
 from ego3rt.model.config import EyesConfig
 
@@ -58,6 +59,19 @@ class ImaginaryEyes(nn.Module):
     def traced(self) -> Tensor:
         """What is traced back into the cameras: (Q, 3) positions, or (Q, Z, 3) the pillar of heights."""
         return self.positions if self.pillar is None else self.pillar
+
+    @property
+    def spacing(self) -> float:
+        """Metres between neighbouring eyes along a ray: the rings' spacing (polar), a cell's longer side (rect)."""
+        if self.layout == "polar":
+            return self.polar.ring_spacing
+        return max((self.bev.x_max - self.bev.x_min) / self.shape[1], (self.bev.y_max - self.bev.y_min) / self.shape[0])
+
+    def depths(self, cameras: CameraRig) -> Tensor:
+        """(B, N, Q) each eye's depth (camera z, metres) in every camera; needs eyes at one height."""
+        b = cameras.batch_size
+        points = self.positions[None].expand(b, -1, -1).to(cameras.intrinsics.dtype)
+        return cameras.project(points)[1]
 
     @property
     def wraps(self) -> bool:

@@ -14,6 +14,10 @@ own softmax (per head, over its views, scales and points) and its own sum, so an
 one per height, as an OFT column does; they are concatenated (group-major: channel z C + c) and W_o
 maps the Z C channels to C. With Z = 1 this is the equation above.
 
+Depth gate (ours, ``model.depth_head.gate``): every weight A_hltk of the pair (q, t) times g_tq in
+[0, 1], the depth head's probability that eye q is the surface camera t sees there
+(:mod:`ego3rt.model.depth_gate`), after the softmax: an eye behind what it sees reads less of it.
+
 Two implementations with identical results:
 
 * :meth:`MVAA.forward` with ``dense=False`` (the default): offsets, weights and samples only for the
@@ -150,24 +154,27 @@ class MVAA(nn.Module):
             raise ValueError(f"features: expected {self.scales} maps (B={b}, N={n}, C={self.dim}, H_l, W_l)")
 
     # ---- forward --------------------------------------------------------------------------
-    def forward(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], dense: bool = False) -> Tensor:
+    def forward(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], dense: bool = False,
+                gate: Tensor | None = None) -> Tensor:
         """query (B, Q, C) eye features (+ position); reference (B, N, Q, 2) unit image coordinates of
         each eye's projection, or (B, N, Q, Z, 2) of its projections at Z heights (sampling point k
         around height k % Z); attend (B, N, Q) bool, the views each eye attends to (at least one per
-        eye); features: L maps (B, N, C, H_l, W_l). returns (B, Q, C). With Z groups (heights kept apart)
-        the reference must be (B, N, Q, Z, 2)."""
+        eye); features: L maps (B, N, C, H_l, W_l); gate (B, N, Q) in [0, 1] or None (the depth gate).
+        returns (B, Q, C). With Z groups (heights kept apart) the reference must be (B, N, Q, Z, 2)."""
         self._check(query, reference, attend, features)
+        if gate is not None and gate.shape != attend.shape:
+            raise ValueError(f"gate: expected {tuple(attend.shape)} like attend, got {tuple(gate.shape)}")
         if dense:
-            out = self._dense(query, reference, attend, features)
+            out = self._dense(query, reference, attend, features, gate)
         elif static_shapes(query):
-            out = self._static(query, reference, attend, features)
+            out = self._static(query, reference, attend, features, gate)
         else:
-            out = self._sparse(query, reference, attend, features)
+            out = self._sparse(query, reference, attend, features, gate)
         return self.output_proj(out)
 
-    def dense_weights(self, query: Tensor, attend: Tensor) -> Tensor:
+    def dense_weights(self, query: Tensor, attend: Tensor, gate: Tensor | None = None) -> Tensor:
         """(B, Q, N, heads, L, K): one softmax per (eye, head, group) over the attended views x scales x
-        the group's points (per (eye, head) over all points for one group)."""
+        the group's points (per (eye, head) over all points for one group), times the gate (B, N, Q) if given."""
         b, q, _ = query.shape
         n = attend.shape[1]
         h, l, k, z = self.heads, self.scales, self.points, self.groups
@@ -176,7 +183,10 @@ class MVAA(nn.Module):
         mask = attend.permute(0, 2, 1)[..., None, None]  # b q n 1 1
         logits = logits.masked_fill(~mask, float("-inf"))
         weights = logits.transpose(2, 3).reshape(b, q, h * z, n * l * k // z).softmax(-1)
-        return self._ungrouped(weights.view(b, q, h * z, n, l * k // z).transpose(2, 3))
+        weights = self._ungrouped(weights.view(b, q, h * z, n, l * k // z).transpose(2, 3))
+        if gate is None:
+            return weights
+        return weights * gate.float().permute(0, 2, 1)[..., None, None, None]
 
     def dense_locations(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
         """(B, Q, N, heads, L, K, 2) unit sampling locations of every eye in every view; reference as :meth:`forward`."""
@@ -186,12 +196,12 @@ class MVAA(nn.Module):
         ref = self._per_point(reference).permute(0, 2, 1, 3, 4)[:, :, :, None, None]  # b q n 1 1 k|1 2
         return at_least_fp32(ref) + at_least_fp32(offsets) / self._sizes(features, query)[:, None, :]
 
-    def _dense(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
+    def _dense(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], gate: Tensor | None) -> Tensor:
         b, q, c = query.shape
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points
         locations = self.dense_locations(query, reference, attend, features)  # b q n h l k 2
-        weights = self.dense_weights(query, attend)  # b q n h l k
+        weights = self.dense_weights(query, attend, gate)  # b q n h l k
         locations = locations.permute(0, 2, 3, 1, 4, 5, 6).reshape(b * n * h, q, l, k, 2)
         weights = weights.permute(0, 2, 3, 1, 4, 5).reshape(b * n * h, q, l, k)
         values = self._values(features)
@@ -199,13 +209,13 @@ class MVAA(nn.Module):
                for z in range(self.groups)]
         return torch.cat([o.view(b, n, c, q).sum(1).transpose(1, 2) for o in out], -1)  # b q (z c)
 
-    def _static(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
+    def _static(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], gate: Tensor | None) -> Tensor:
         """The dense formulation through the fused sampling: every (sample, camera) is one segment of Q eyes."""
         b, q, c = query.shape
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points
         locations = self.dense_locations(query, reference, attend, features)  # b q n h l k 2
-        weights = self.dense_weights(query, attend)  # b q n h l k, 0 outside the attended views
+        weights = self.dense_weights(query, attend, gate)  # b q n h l k, 0 outside the attended views
         grids = (2 * locations - 1).permute(3, 0, 2, 1, 4, 5, 6).reshape(h, b * n * q, l, k, 2)  # h (b n q) l k 2
         weights = weights.permute(3, 0, 2, 1, 4, 5).reshape(h, b * n * q, l, k)  # h (b n q) l k
         segments = [(i * q, (i + 1) * q, i) for i in range(b * n)]  # camera i of the (b n) maps
@@ -251,7 +261,7 @@ class MVAA(nn.Module):
         total = exp.new_zeros(b * q, groups).index_add(0, eye, exp.sum(-1))
         return self._ungrouped(exp / total[eye][..., None])
 
-    def _sparse(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor]) -> Tensor:
+    def _sparse(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], gate: Tensor | None) -> Tensor:
         b, q, c = query.shape
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points
@@ -260,6 +270,8 @@ class MVAA(nn.Module):
         ref = self._per_point(reference)[pairs[:, 0], pairs[:, 1], pairs[:, 2]]  # p k|1 2
         locations = at_least_fp32(ref)[:, None, None] + at_least_fp32(offsets).view(-1, h, l, k, 2) / self._sizes(features, query)[:, None]  # p h l k 2
         weights = self.sparse_weights(query, pairs, n)  # p h l k
+        if gate is not None:
+            weights = weights * gate.float()[pairs[:, 0], pairs[:, 1], pairs[:, 2]][:, None, None, None]
         # Each camera's pairs read that camera's maps, projected and sampled one camera at a time.
         counts = torch.bincount(pairs[:, 1] * b + pairs[:, 0], minlength=b * n).tolist()  # groups in (n, b) order
         stops = list(itertools.accumulate(counts))

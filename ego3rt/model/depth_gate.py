@@ -1,0 +1,58 @@
+"""Depth-gated back tracing (ours; ``model.depth_head.gate``): how likely each eye is the surface its camera sees.
+
+Every eye on the ray to a car reads the car's pixels: the eye at the car and the eyes behind it get the
+same features. The depth head says how far each pixel's surface is; the gate of eye q in view t is the
+probability that the surface at q's projection lies within half an eye spacing of q's own depth::
+
+    g_tq = F_t(r_tq, d_tq + w) - F_t(r_tq, d_tq - w)
+
+F_t(r, x): the depth head's cumulative distribution at image point r (unit coordinates of the padded
+image, bilinear between cells as MVAA samples, zeros outside) and depth x (linear between the bin
+edges, 0 below depth_min and 1 above depth_max); d_tq: the eye's depth (camera z) in view t; w: half
+the spacing of the eye grid (the rings' spacing of the polar layout, a cell of the rect one). MVAA
+multiplies each (eye, view) pair's attention weights by g_tq (:class:`ego3rt.model.mvaa.MVAA`), so an
+eye behind what its camera sees reads little of it, as Lift-Splat's features are weighted by depth.
+The gate is differentiable: the detection and map losses train the depth head too.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ego3rt.model.config import DepthHeadConfig
+
+
+def depth_cdf(logits: Tensor) -> Tensor:
+    """(B, N, D, h, w) depth-bin logits -> (B, N, D + 1, h, w) fp32 cumulative probability at the D + 1 bin edges."""
+    p = logits.float().softmax(2)
+    return torch.cat([torch.zeros_like(p[:, :, :1]), p.cumsum(2)], 2).clamp(max=1.0)
+
+
+def depth_gate(logits: Tensor, reference: Tensor, depth: Tensor, half_width: float, cfg: DepthHeadConfig) -> Tensor:
+    """logits (B, N, D, h, w); reference (B, N, Q, 2) unit image coordinates; depth (B, N, Q) metres
+    (camera z) -> (B, N, Q) fp32 in [0, 1], the depth probability within ``half_width`` of each eye."""
+    b, n, d, h, w = logits.shape
+    q = reference.shape[2]
+    if reference.shape != (b, n, q, 2) or depth.shape != (b, n, q) or d != cfg.bins:
+        raise ValueError(f"logits, reference, depth: expected (B, N, {cfg.bins}, h, w), (B, N, Q, 2), (B, N, Q), "
+                         f"got {tuple(logits.shape)}, {tuple(reference.shape)}, {tuple(depth.shape)}")
+    cdf = depth_cdf(logits).flatten(0, 1)  # (b n) (d+1) h w
+    grid = (2 * reference.float() - 1).flatten(0, 1)[:, :, None]  # (b n) q 1 2
+    at_eye = F.grid_sample(cdf, grid, mode="bilinear", padding_mode="zeros", align_corners=False)[..., 0]  # (b n) (d+1) q
+    depth = depth.float().flatten(0, 1)  # (b n) q
+    upper = _interpolate(at_eye, (depth + half_width - cfg.depth_min) / cfg.depth_step)
+    lower = _interpolate(at_eye, (depth - half_width - cfg.depth_min) / cfg.depth_step)
+    return (upper - lower).clamp(min=0.0).view(b, n, q)
+
+
+def _interpolate(edges: Tensor, t: Tensor) -> Tensor:
+    """edges (P, D + 1, Q) a cumulative distribution at the bin edges; t (P, Q) fractional edge index ->
+    (P, Q): linear between edges, the first edge's value below 0 and the last edge's above D. Outside
+    the image every edge reads 0 (grid_sample's zeros), so the gate there is 0."""
+    last = edges.shape[1] - 1
+    t = t.clamp(0, last)
+    low = t.floor().long().clamp(max=last - 1)
+    frac = t - low
+    return (1 - frac) * edges.gather(1, low[:, None])[:, 0] + frac * edges.gather(1, (low + 1)[:, None])[:, 0]
