@@ -26,9 +26,10 @@ def bilinear_loop(value: torch.Tensor, x: float, y: float) -> torch.Tensor:
     return out
 
 
-def mvaa_loop(m: MVAA, query, reference, attend, features) -> torch.Tensor:
+def mvaa_loop(m: MVAA, query, reference, attend, features, gate=None) -> torch.Tensor:
     """Eq. 2 of the paper, one eye, head, view, scale and point at a time; with Z groups (heights kept
-    apart) one softmax and one sum per group z of the points k % Z == z, written to channels z C + c."""
+    apart) one softmax and one sum per group z of the points k % Z == z, written to channels z C + c;
+    with a gate (B, N, Q) every weight of the pair (eye, view) times its gate after the softmax."""
     b, q, c = query.shape
     n = attend.shape[1]
     h, L, K, Z = m.heads, m.scales, m.points, m.groups
@@ -57,7 +58,8 @@ def mvaa_loop(m: MVAA, query, reference, attend, features) -> torch.Tensor:
                                 ref = reference[bi, t, qi] if reference.dim() == 4 else reference[bi, t, qi, k % reference.shape[3]]
                                 x = ref[0] + offsets[t, hi, l, k, 0] / w_l
                                 yy = ref[1] + offsets[t, hi, l, k, 1] / h_l
-                                acc = acc + a[idx] * bilinear_loop(value, float(x), float(yy))
+                                g = 1.0 if gate is None else gate[bi, t, qi]
+                                acc = acc + g * a[idx] * bilinear_loop(value, float(x), float(yy))
                                 idx += 1
                     out[bi, qi, z * c + hi * ch:z * c + (hi + 1) * ch] = acc
     return out @ m.output_proj.weight.T + m.output_proj.bias

@@ -195,12 +195,13 @@ class DepthHeadConfig:
     can tell that the car stands nearer than itself. Not run at inference unless ``gate``. Bins are
     depth_min + (k + 1/2) depth_step up to depth_max, as the lift-splat baseline's.
 
-    gate (ours): the head also runs at inference, and MVAA weighs each (eye, view) pair by the head's
-    probability that the eye is the surface its camera sees there (:mod:`ego3rt.model.depth_gate`).
+    gate (ours): "none", or the head also runs at inference and MVAA weighs each (eye, view) pair by
+    what it says of the eye there (:mod:`ego3rt.model.depth_gate`): "surface", the probability that the
+    eye is the surface its camera sees; "visible", that nothing seen stands more than one eye spacing in front of it.
     """
 
     enabled: bool = False
-    gate: bool = False
+    gate: Literal["none", "surface", "visible"] = "none"
     level: int = 0  # image-feature level classified (0 = the finest, stride 8)
     depth_min: float = 1.0
     depth_max: float = 61.0
@@ -211,8 +212,8 @@ class DepthHeadConfig:
         if not 0 <= self.depth_min < self.depth_max or self.depth_step <= 0:
             raise ValueError(f"model.depth_head: expected 0 <= depth_min < depth_max and depth_step > 0, got "
                              f"[{self.depth_min}, {self.depth_max}] step {self.depth_step}")
-        if self.gate and not self.enabled:
-            raise ValueError("model.depth_head.gate: needs model.depth_head.enabled true (the gate reads the depth head), got enabled false")
+        if self.gate != "none" and not self.enabled:
+            raise ValueError(f"model.depth_head.gate: {self.gate!r} needs model.depth_head.enabled true (the gate reads the depth head), got enabled false")
         if self.bins < 2:
             raise ValueError(f"model.depth_head: expected at least 2 depth bins, got {self.bins} "
                              f"([{self.depth_min}, {self.depth_max}] step {self.depth_step})")
@@ -264,7 +265,7 @@ class ModelConfig:
         if self.depth_head.enabled and self.depth_head.level >= len(self.backbone.out_indices):
             raise ValueError(f"model.depth_head.level: expected a level below {len(self.backbone.out_indices)} "
                              f"(model.backbone.out_indices {list(self.backbone.out_indices)}), got {self.depth_head.level}")
-        if self.depth_head.gate and (self.view_transform != "ego3rt" or self.eyes.heights):
+        if self.depth_head.gate != "none" and (self.view_transform != "ego3rt" or self.eyes.heights):
             raise ValueError("model.depth_head.gate: needs model.view_transform 'ego3rt' and eyes at one height "
                              f"(model.eyes.heights empty), got {self.view_transform!r} and heights {list(self.eyes.heights)}")
         if not (self.det_head or self.seg_head):

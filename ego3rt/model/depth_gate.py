@@ -1,18 +1,22 @@
-"""Depth-gated back tracing (ours; ``model.depth_head.gate``): how likely each eye is the surface its camera sees.
+"""Depth-gated back tracing (ours; ``model.depth_head.gate``): what the depth head says of each eye in each view.
 
 Every eye on the ray to a car reads the car's pixels: the eye at the car and the eyes behind it get the
-same features. The depth head says how far each pixel's surface is; the gate of eye q in view t is the
-probability that the surface at q's projection lies within half an eye spacing of q's own depth::
+same features. The depth head says how far each pixel's surface is. With F_t(r, x) its cumulative
+distribution at image point r of view t (unit coordinates of the padded image, bilinear between cells
+as MVAA samples, zeros outside) and depth x (linear between the bin edges, 0 below depth_min and 1
+above depth_max), d_tq eye q's depth (camera z) in view t and s the spacing of the eye grid along a
+ray (the rings' spacing of the polar layout, a cell of the rect one), the gate of the pair (q, t) is
 
-    g_tq = F_t(r_tq, d_tq + w) - F_t(r_tq, d_tq - w)
+    "surface":  g = F_t(r_tq, d_tq + s/2) - F_t(r_tq, d_tq - s/2)   the eye is the surface seen there
+    "visible":  g = 1 - F_t(r_tq, d_tq - s)                          nothing seen there stands more
+                                                                     than one spacing in front of the eye
 
-F_t(r, x): the depth head's cumulative distribution at image point r (unit coordinates of the padded
-image, bilinear between cells as MVAA samples, zeros outside) and depth x (linear between the bin
-edges, 0 below depth_min and 1 above depth_max); d_tq: the eye's depth (camera z) in view t; w: half
-the spacing of the eye grid (the rings' spacing of the polar layout, a cell of the rect one). MVAA
-multiplies each (eye, view) pair's attention weights by g_tq (:class:`ego3rt.model.mvaa.MVAA`), so an
-eye behind what its camera sees reads little of it, as Lift-Splat's features are weighted by depth.
-The gate is differentiable: the detection and map losses train the depth head too.
+MVAA multiplies each (eye, view) pair's attention weights by g (:class:`ego3rt.model.mvaa.MVAA`), so
+an eye behind what its camera sees reads little of it, as Lift-Splat weights its features by depth.
+"surface" also dims every eye where the head is unsure (the mass of one spacing of a flat head over
+60 m is 0.06); "visible" leaves open road and the eyes just behind a car's visible face (its centre)
+open and closes only the eyes behind them. The gate is differentiable: the detection and map losses
+train the depth head too.
 """
 
 from __future__ import annotations
@@ -30,9 +34,9 @@ def depth_cdf(logits: Tensor) -> Tensor:
     return torch.cat([torch.zeros_like(p[:, :, :1]), p.cumsum(2)], 2).clamp(max=1.0)
 
 
-def depth_gate(logits: Tensor, reference: Tensor, depth: Tensor, half_width: float, cfg: DepthHeadConfig) -> Tensor:
+def depth_gate(logits: Tensor, reference: Tensor, depth: Tensor, spacing: float, cfg: DepthHeadConfig) -> Tensor:
     """logits (B, N, D, h, w); reference (B, N, Q, 2) unit image coordinates; depth (B, N, Q) metres
-    (camera z) -> (B, N, Q) fp32 in [0, 1], the depth probability within ``half_width`` of each eye."""
+    (camera z); spacing: metres between eyes along a ray -> (B, N, Q) fp32 in [0, 1], the gate ``cfg.gate``."""
     b, n, d, h, w = logits.shape
     q = reference.shape[2]
     if reference.shape != (b, n, q, 2) or depth.shape != (b, n, q) or d != cfg.bins:
@@ -42,8 +46,14 @@ def depth_gate(logits: Tensor, reference: Tensor, depth: Tensor, half_width: flo
     grid = (2 * reference.float() - 1).flatten(0, 1)[:, :, None]  # (b n) q 1 2
     at_eye = F.grid_sample(cdf, grid, mode="bilinear", padding_mode="zeros", align_corners=False)[..., 0]  # (b n) (d+1) q
     depth = depth.float().flatten(0, 1)  # (b n) q
-    upper = _interpolate(at_eye, (depth + half_width - cfg.depth_min) / cfg.depth_step)
-    lower = _interpolate(at_eye, (depth - half_width - cfg.depth_min) / cfg.depth_step)
+    if cfg.gate == "visible":
+        nearer = _interpolate(at_eye, (depth - spacing - cfg.depth_min) / cfg.depth_step)
+        inside = at_eye[:, -1]  # the total probability: 1 inside the image, less beside it, 0 outside
+        return (inside - nearer).clamp(min=0.0).view(b, n, q)
+    if cfg.gate != "surface":
+        raise ValueError(f"depth_gate: expected model.depth_head.gate 'surface' or 'visible', got {cfg.gate!r}")
+    upper = _interpolate(at_eye, (depth + spacing / 2 - cfg.depth_min) / cfg.depth_step)
+    lower = _interpolate(at_eye, (depth - spacing / 2 - cfg.depth_min) / cfg.depth_step)
     return (upper - lower).clamp(min=0.0).view(b, n, q)
 
 

@@ -70,10 +70,11 @@ class Ego3RT(nn.Module):
         self._check(images, cameras, bev_from_aug, check)
         features = self.image_features(images, cameras.valid)                   # L x (b n c h_l w_l)
         depth = gate = None
-        if self.depth_head is not None and (self.training or self.cfg.depth_head.gate):
+        gated = self.cfg.depth_head.gate != "none"
+        if self.depth_head is not None and (self.training or gated):
             depth = self.depth_head(features[self.cfg.depth_head.level])        # b n d h_l w_l
         if self.lift is None:
-            polar, gate = self.trace(features, cameras, depth if self.cfg.depth_head.gate else None)  # b c r s, b n q
+            polar, gate = self.trace(features, cameras, depth if gated else None)  # b c r s, b n q
             with full_precision(images.device):
                 bev = self.eyes.to_bev(polar)                                   # b c h w
         else:
@@ -96,7 +97,7 @@ class Ego3RT(nn.Module):
         with full_precision(cameras.valid.device):  # geometry in fp32, also under autocast
             reference, _, attend = trace_back(self.eyes.traced, cameras)        # b n q (z) 2, b n q
             if depth is not None:
-                gate = depth_gate(depth, reference, self.eyes.depths(cameras), self.eyes.spacing / 2, self.cfg.depth_head)
+                gate = depth_gate(depth, reference, self.eyes.depths(cameras), self.eyes.spacing, self.cfg.depth_head)
         content, pos = self.eyes.content_and_position()                         # q c, q c
         eyes = self.decoder(content, pos, reference, attend, features, gate)    # b q c
         return at_least_fp32(eyes.transpose(1, 2).unflatten(2, self.eyes.shape)), gate

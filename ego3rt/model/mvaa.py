@@ -196,7 +196,7 @@ class MVAA(nn.Module):
         ref = self._per_point(reference).permute(0, 2, 1, 3, 4)[:, :, :, None, None]  # b q n 1 1 k|1 2
         return at_least_fp32(ref) + at_least_fp32(offsets) / self._sizes(features, query)[:, None, :]
 
-    def _dense(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], gate: Tensor | None) -> Tensor:
+    def _dense(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], gate: Tensor | None = None) -> Tensor:
         b, q, c = query.shape
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points
@@ -209,7 +209,7 @@ class MVAA(nn.Module):
                for z in range(self.groups)]
         return torch.cat([o.view(b, n, c, q).sum(1).transpose(1, 2) for o in out], -1)  # b q (z c)
 
-    def _static(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], gate: Tensor | None) -> Tensor:
+    def _static(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], gate: Tensor | None = None) -> Tensor:
         """The dense formulation through the fused sampling: every (sample, camera) is one segment of Q eyes."""
         b, q, c = query.shape
         n = attend.shape[1]
@@ -261,7 +261,7 @@ class MVAA(nn.Module):
         total = exp.new_zeros(b * q, groups).index_add(0, eye, exp.sum(-1))
         return self._ungrouped(exp / total[eye][..., None])
 
-    def _sparse(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], gate: Tensor | None) -> Tensor:
+    def _sparse(self, query: Tensor, reference: Tensor, attend: Tensor, features: list[Tensor], gate: Tensor | None = None) -> Tensor:
         b, q, c = query.shape
         n = attend.shape[1]
         h, l, k = self.heads, self.scales, self.points

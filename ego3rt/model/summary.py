@@ -15,7 +15,7 @@ PARTS = (
     ("image_features.projections", "scale projections"),
     ("image_features.layers", "image encoder"),
     ("image_features.level_embedding", "level embedding"),
-    ("depth_head", "depth head (training only)"),
+    ("depth_head", "depth head (training only unless gated)"),
     ("eyes", "eye embeddings"),
     ("decoder", "back tracing decoder"),
     ("lift", "lss / oft view transform"),
