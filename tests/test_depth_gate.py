@@ -18,12 +18,13 @@ from ego3rt.model.graph import force_static
 from tests.test_model import two_samples
 from tests.test_mvaa import bilinear_loop, make_case, mvaa_loop
 
-GATE = ["data.resize_hw=[64, 96]", "model.depth_head.gate=true"]
+GATE = ["data.resize_hw=[64, 96]", "model.depth_head.gate=visible"]
 
 
-def slow_gate(logits, reference, depth, half_width: float, cfg: DepthHeadConfig) -> torch.Tensor:
+def slow_gate(logits, reference, depth, spacing: float, cfg: DepthHeadConfig) -> torch.Tensor:
     """One eye at a time: the probabilities sampled bilinearly at its projection, each bin's mass spread
-    evenly over [depth_min + k step, depth_min + (k + 1) step], integrated over [d - w, d + w]."""
+    evenly over [depth_min + k step, depth_min + (k + 1) step], integrated over [d - s/2, d + s/2]
+    ("surface") or [d - s, infinity) ("visible")."""
     b, n, bins = logits.shape[:3]
     q = reference.shape[2]
     out = torch.zeros(b, n, q, dtype=torch.float64)
@@ -32,7 +33,8 @@ def slow_gate(logits, reference, depth, half_width: float, cfg: DepthHeadConfig)
             p = logits[bi, t].double().softmax(0)  # d h w
             for qi in range(q):
                 at = bilinear_loop(p, float(reference[bi, t, qi, 0]), float(reference[bi, t, qi, 1]))  # d
-                lo, hi = float(depth[bi, t, qi]) - half_width, float(depth[bi, t, qi]) + half_width
+                d = float(depth[bi, t, qi])
+                lo, hi = (d - spacing / 2, d + spacing / 2) if cfg.gate == "surface" else (d - spacing, float("inf"))
                 for k in range(bins):
                     start = cfg.depth_min + k * cfg.depth_step
                     overlap = max(0.0, min(hi, start + cfg.depth_step) - max(lo, start))
@@ -40,28 +42,32 @@ def slow_gate(logits, reference, depth, half_width: float, cfg: DepthHeadConfig)
     return out
 
 
-def test_gate_equals_the_slow_reference_inside_beside_and_outside_the_image_and_range():
-    cfg = DepthHeadConfig(enabled=True, gate=True, depth_min=1.0, depth_max=11.0, depth_step=1.0)
+@pytest.mark.parametrize("kind", ["surface", "visible"])
+def test_gate_equals_the_slow_reference_inside_beside_and_outside_the_image_and_range(kind):
+    cfg = DepthHeadConfig(enabled=True, gate=kind, depth_min=1.0, depth_max=11.0, depth_step=1.0)
     g = torch.Generator().manual_seed(0)
     logits = torch.randn(2, 3, cfg.bins, 5, 7, generator=g) * 2
     reference = torch.rand(2, 3, 9, 2, generator=g) * 1.4 - 0.2  # some outside the image, some on its border
     depth = torch.rand(2, 3, 9, generator=g) * 14 - 1.5  # some behind the camera, below depth_min, beyond depth_max
-    for half_width in (0.3, 1.8):
-        fast = depth_gate(logits, reference, depth, half_width, cfg)
-        slow = slow_gate(logits, reference, depth, half_width, cfg)
+    for spacing in (0.6, 3.6):
+        fast = depth_gate(logits, reference, depth, spacing, cfg)
+        slow = slow_gate(logits, reference, depth, spacing, cfg)
         torch.testing.assert_close(fast.double(), slow, atol=1e-5, rtol=0)
         assert fast.dtype == torch.float32 and fast.min() >= 0 and fast.max() <= 1
 
 
-def test_a_confident_head_opens_the_gate_at_the_surface_only():
-    """The head sure the surface is 7.5 m away everywhere: the eye there reads it, the eye behind it and the one in front do not."""
-    cfg = DepthHeadConfig(enabled=True, gate=True, depth_min=1.0, depth_max=21.0, depth_step=1.0)
+@pytest.mark.parametrize("kind, expected", [("surface", [1.0, 1.0, 0.0, 0.0]), ("visible", [1.0, 1.0, 0.0, 1.0])])
+def test_a_confident_head_closes_the_gate_behind_the_surface(kind, expected):
+    """The head sure the surface is 7.5 m away everywhere, eyes 2 m apart along the ray: the eye at the
+    surface and one just behind it read it ("surface": within half a spacing, 0.4 m; "visible": within
+    a spacing, 1.5 m, as a car's centre stands behind its visible face); the one 4.5 m behind does not;
+    the one 4.5 m in front (road before a car) does for "visible" only."""
+    cfg = DepthHeadConfig(enabled=True, gate=kind, depth_min=1.0, depth_max=21.0, depth_step=1.0)
     logits = torch.full((1, 1, cfg.bins, 4, 4), -30.0)
     logits[:, :, 6] = 30.0  # bin [7, 8)
-    reference = torch.full((1, 1, 3, 2), 0.5)
-    depth = torch.tensor([[[7.5, 12.0, 3.0]]])
-    gate = depth_gate(logits, reference, depth, 1.0, cfg)
-    torch.testing.assert_close(gate, torch.tensor([[[1.0, 0.0, 0.0]]]))
+    reference = torch.full((1, 1, 4, 2), 0.5)
+    depth = torch.tensor([[[7.5, 9.0, 12.0, 3.0]]]) if kind == "visible" else torch.tensor([[[7.5, 7.9, 12.0, 3.0]]])
+    torch.testing.assert_close(depth_gate(logits, reference, depth, 2.0, cfg), torch.tensor([[expected]]))
 
 
 def test_mvaa_with_a_gate_sparse_equals_dense_equals_static_equals_the_loop():
@@ -117,7 +123,7 @@ def test_without_the_gate_nothing_is_gated():
 
 def test_the_static_formulation_equals_the_eager_one_with_the_gate():
     torch.manual_seed(0)
-    model = build_model(load_run_config("tiny", ["model.depth_head.gate=true"])).eval()
+    model = build_model(load_run_config("tiny", ["model.depth_head.gate=surface"])).eval()
     with torch.no_grad():
         for p in model.parameters():
             p.add_(torch.randn_like(p) * 0.02)
@@ -132,10 +138,14 @@ def test_the_static_formulation_equals_the_eager_one_with_the_gate():
 
 
 @pytest.mark.parametrize("overrides, message", [
-    (["model.depth_head.enabled=false", "model.depth_head.gate=true"], "'model.depth_head.gate': needs model.depth_head.enabled true (the gate reads the depth head), got enabled false"),
-    (["model.depth_head.gate=true", "model.eyes.heights=[0.0, 0.8]"], "and eyes at one height (model.eyes.heights empty), got 'ego3rt' and heights [0.0, 0.8]"),
-    (["model.depth_head.gate=true", "model.view_transform=lss"], "'model.depth_head.gate': needs model.view_transform 'ego3rt' and eyes at one height (model.eyes.heights empty), got 'lss'"),
+    (["model.depth_head.enabled=false", "model.depth_head.gate=visible"],
+     "'model.depth_head.gate': 'visible' needs model.depth_head.enabled true (the gate reads the depth head), got enabled false"),
+    (["model.depth_head.gate=visible", "model.eyes.heights=[0.0, 0.8]"], "and eyes at one height (model.eyes.heights empty), got 'ego3rt' and heights [0.0, 0.8]"),
+    (["model.depth_head.gate=surface", "model.view_transform=lss"], "'model.depth_head.gate': needs model.view_transform 'ego3rt' and eyes at one height (model.eyes.heights empty), got 'lss'"),
 ])
 def test_bad_gate_settings_are_refused_when_loaded(overrides, message):
+    """Also a value that is not a kind of gate."""
     with pytest.raises(UserError, match=re.escape(message)):
         load_run_config("tiny", overrides)
+    with pytest.raises(UserError, match=re.escape("'model.depth_head.gate': expected one of 'none', 'surface', 'visible', got True")):
+        load_run_config("tiny", ["model.depth_head.gate=true"])

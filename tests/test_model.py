@@ -93,7 +93,7 @@ def test_tiny_every_parameter_learns() -> None:
     ("model.decoder.sparse=false",),
     ("model.eyes.heights=[0.0, 1.6]",),
     ("model.eyes.heights=[0.0, 1.6]", "model.eyes.pillar=apart"),
-    ("model.depth_head.gate=true",),
+    ("model.depth_head.gate=visible",),
 ], ids=["rect-grid", "fixed-offsets", "no-polar-attention", "dense-mvaa", "pillar-heights", "pillar-apart", "depth-gate"])
 def test_tiny_ablations_learn(overrides) -> None:
     images, cameras = two_samples()

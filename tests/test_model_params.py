@@ -33,7 +33,7 @@ def test_main_preset_parameter_count_is_stable() -> None:
 
 def test_every_part_of_the_tiny_preset_and_its_variants_is_counted() -> None:
     for overrides in ([], ["model.view_transform=lss"], ["model.view_transform=oft"], ["model.depth_head.enabled=false"],
-                      ["model.depth_head.gate=true"]):
+                      ["model.depth_head.gate=visible"]):
         counts = parameter_counts(build_model(load_run_config("tiny", overrides)))
         assert counts["total"] == sum(v for k, v in counts.items() if k != "total")
     tiny = parameter_counts(build_model(load_run_config("tiny")))
