@@ -10,7 +10,7 @@ import torch
 
 from ego3rt.config import load_run_config
 from ego3rt.errors import UserError
-from ego3rt.inference.export import ExportableEgo3RT, example_inputs
+from ego3rt.inference.export import ExportableEgo3RT, example_inputs, export_program
 from ego3rt.model import build_model
 from ego3rt.model.config import DepthHeadConfig
 from ego3rt.model.depth_gate import depth_gate
@@ -121,7 +121,7 @@ def test_without_the_gate_nothing_is_gated():
         assert model(*two_samples()).gate is None
 
 
-def test_the_static_formulation_equals_the_eager_one_with_the_gate():
+def test_the_static_formulation_and_torch_export_equal_the_eager_one_with_the_gate():
     torch.manual_seed(0)
     model = build_model(load_run_config("tiny", ["model.depth_head.gate=surface"])).eval()
     with torch.no_grad():
@@ -135,6 +135,10 @@ def test_the_static_formulation_equals_the_eager_one_with_the_gate():
         with force_static():
             static = wrapper(images, k, e, valid)
     assert max(float((a - b).abs().max()) for a, b in zip(static, eager)) < 1e-4
+    program, wrapper, inputs = export_program(model, load_run_config("tiny", ["model.depth_head.gate=surface"]), 6, size)
+    with torch.no_grad():
+        exported = program.module()(*inputs)
+        assert max(float((a - b).abs().max()) for a, b in zip(exported, wrapper(*inputs))) < 1e-4
 
 
 @pytest.mark.parametrize("overrides, message", [
