@@ -48,7 +48,7 @@ def build_case(fraction: float, seed: int = 0):
     cameras = CameraRig(k, e, (928, 1504), torch.ones(1, 6, dtype=torch.bool))
     rings = max(1, round(80 * fraction))
     eyes = PolarGrid(80, 256).eye_positions()[:rings].reshape(-1, 3)
-    reference, visible, attend = trace_back(eyes, cameras)
+    reference, visible, attend, _ = trace_back(eyes, cameras)
     dim = 256
     mvaa = MVAA(dim, heads=8, views=6, scales=3, points=3)
     with torch.no_grad():  # trained-like offsets and weights, so that the views matter

@@ -177,7 +177,7 @@ def mvaa_case(shape: dict, device: torch.device):
     _, cameras = rig_inputs(shape["image_hw"], 32, device)
     ph, pw = cameras.image_size
     eyes = PolarGrid(shape["rings"], shape["rays"]).eye_positions().reshape(-1, 3).to(device)
-    reference, visible, attend = trace_back(eyes, cameras)
+    reference, visible, attend, _ = trace_back(eyes, cameras)
     mvaa = MVAA(256, heads=8, views=6, scales=3, points=3).to(device)
     with torch.no_grad():  # trained-like offsets and weights, so that the views matter
         mvaa.sampling_offsets.weight.normal_(0, 0.02)

@@ -155,14 +155,15 @@ def test_trace_back_visibility_on_the_real_rig() -> None:
     cameras = CameraRig(k, e, (96, 160), torch.ones(1, 6, dtype=torch.bool))  # padded below to 96 rows
     front = [c.channel for c in rig.cameras].index("CAM_FRONT")
     eyes = torch.tensor([[20.0, 0.0, 0.8], [0.0, 0.0, 40.0]])  # straight ahead; high above the roof
-    reference, visible, attend = trace_back(eyes, cameras)
+    reference, visible, attend, depth = trace_back(eyes, cameras)
     assert visible[0, :, 0].tolist() == [i == front for i in range(6)]
+    assert abs(float(depth[0, front, 0]) - (20.0 - float(e[0, front, 0, 3]))) < 0.5  # camera z: ahead of the lens
     u, v = reference[0, front, 0] * torch.tensor([160.0, 96.0])
     assert abs(float(u) - float(k[0, front, 0, 2])) < 2.0  # on the optical axis, near the principal point
     assert not visible[0, :, 1].any() and attend[0, :, 1].all()  # seen nowhere: attends to every camera
     valid = cameras.valid.clone()
     valid[0, 3] = False
-    _, visible, attend = trace_back(eyes, replace(cameras, valid=valid))
+    _, visible, attend, _ = trace_back(eyes, replace(cameras, valid=valid))
     assert attend[0, :, 1].tolist() == [i != 3 for i in range(6)]  # ...but never to a padding camera
     assert torch.isfinite(reference).all() and (reference >= -2).all() and (reference <= 3).all()
 
@@ -180,10 +181,10 @@ def test_trace_back_of_a_pillar_is_each_height_traced_and_visible_at_any() -> No
     xy = torch.tensor([[20.0, 0.0], [3.0, 0.0], [-30.0, 5.0]])  # ahead; so near ahead that only the ground is seen; behind
     heights = torch.tensor([0.0, 0.8, 40.0])
     pillar = torch.cat([xy[:, None].expand(-1, 3, -1), heights[None, :, None].expand(3, -1, -1)], -1)  # q z 3
-    reference, visible, attend = trace_back(pillar, cameras)
+    reference, visible, attend, _ = trace_back(pillar, cameras)
     assert reference.shape == (1, 6, 3, 3, 2)
     for z in range(3):
-        one, seen, _ = trace_back(pillar[:, z], cameras)
+        one, seen, _, _ = trace_back(pillar[:, z], cameras)
         assert torch.equal(reference[:, :, :, z], one)
         assert not (seen & ~visible).any()  # visible at a height: visible
     assert visible[0, front, 0] and not trace_back(pillar[:, 2], cameras)[1][0, front, 0]  # 40 m up: out of view

@@ -36,7 +36,8 @@ def depth_cdf(logits: Tensor) -> Tensor:
 
 def depth_gate(logits: Tensor, reference: Tensor, depth: Tensor, spacing: float, cfg: DepthHeadConfig) -> Tensor:
     """logits (B, N, D, h, w); reference (B, N, Q, 2) unit image coordinates; depth (B, N, Q) metres
-    (camera z); spacing: metres between eyes along a ray -> (B, N, Q) fp32 in [0, 1], the gate ``cfg.gate``."""
+    (camera z); spacing: metres between eyes along a ray -> (B, N, Q) fp32 in [0, 1], the gate ``cfg.gate``
+    ("surface" or "visible")."""
     b, n, d, h, w = logits.shape
     q = reference.shape[2]
     if reference.shape != (b, n, q, 2) or depth.shape != (b, n, q) or d != cfg.bins:
@@ -46,23 +47,19 @@ def depth_gate(logits: Tensor, reference: Tensor, depth: Tensor, spacing: float,
     grid = (2 * reference.float() - 1).flatten(0, 1)[:, :, None]  # (b n) q 1 2
     at_eye = F.grid_sample(cdf, grid, mode="bilinear", padding_mode="zeros", align_corners=False)[..., 0]  # (b n) (d+1) q
     depth = depth.float().flatten(0, 1)  # (b n) q
-    if cfg.gate == "visible":
-        nearer = _interpolate(at_eye, (depth - spacing - cfg.depth_min) / cfg.depth_step)
-        inside = at_eye[:, -1]  # the total probability: 1 inside the image, less beside it, 0 outside
-        return (inside - nearer).clamp(min=0.0).view(b, n, q)
-    if cfg.gate != "surface":
-        raise ValueError(f"depth_gate: expected model.depth_head.gate 'surface' or 'visible', got {cfg.gate!r}")
-    upper = _interpolate(at_eye, (depth + spacing / 2 - cfg.depth_min) / cfg.depth_step)
-    lower = _interpolate(at_eye, (depth - spacing / 2 - cfg.depth_min) / cfg.depth_step)
-    return (upper - lower).clamp(min=0.0).view(b, n, q)
+    if cfg.gate == "surface":
+        lower, upper = depth - spacing / 2, depth + spacing / 2
+    else:  # "visible": from one spacing in front of the eye on (F beyond the last edge: 1 inside the image)
+        lower, upper = depth - spacing, torch.full_like(depth, float("inf"))
+    return (_cdf_at(at_eye, upper, cfg) - _cdf_at(at_eye, lower, cfg)).clamp(min=0.0).view(b, n, q)
 
 
-def _interpolate(edges: Tensor, t: Tensor) -> Tensor:
-    """edges (P, D + 1, Q) a cumulative distribution at the bin edges; t (P, Q) fractional edge index ->
-    (P, Q): linear between edges, the first edge's value below 0 and the last edge's above D. Outside
+def _cdf_at(edges: Tensor, metres: Tensor, cfg: DepthHeadConfig) -> Tensor:
+    """edges (P, D + 1, Q) a cumulative distribution at the bin edges; metres (P, Q) -> (P, Q): linear
+    between edges, the first edge's value below depth_min and the last edge's above depth_max. Outside
     the image every edge reads 0 (grid_sample's zeros), so the gate there is 0."""
     last = edges.shape[1] - 1
-    t = t.clamp(0, last)
+    t = ((metres - cfg.depth_min) / cfg.depth_step).clamp(0, last)  # fractional edge index
     low = t.floor().long().clamp(max=last - 1)
     frac = t - low
     return (1 - frac) * edges.gather(1, low[:, None])[:, 0] + frac * edges.gather(1, (low + 1)[:, None])[:, 0]

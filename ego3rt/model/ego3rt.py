@@ -95,9 +95,9 @@ class Ego3RT(nn.Module):
         depth gate (B, N, Q) of depth-bin logits (B, N, D, h, w) (None without them)."""
         gate = None
         with full_precision(cameras.valid.device):  # geometry in fp32, also under autocast
-            reference, _, attend = trace_back(self.eyes.traced, cameras)        # b n q (z) 2, b n q
+            reference, _, attend, eye_depth = trace_back(self.eyes.traced, cameras)  # b n q (z) 2, b n q, b n q (z)
             if depth is not None:
-                gate = depth_gate(depth, reference, self.eyes.depths(cameras), self.eyes.spacing, self.cfg.depth_head)
+                gate = depth_gate(depth, reference, eye_depth, self.eyes.spacing, self.cfg.depth_head)
         content, pos = self.eyes.content_and_position()                         # q c, q c
         eyes = self.decoder(content, pos, reference, attend, features, gate)    # b q c
         return at_least_fp32(eyes.transpose(1, 2).unflatten(2, self.eyes.shape)), gate

@@ -13,7 +13,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ego3rt.geometry.camera_rig import CameraRig
 from ego3rt.geometry.grid import BevGrid, PolarGrid, polar_to_bev
 from ego3rt.model.config import EyesConfig
 
@@ -66,12 +65,6 @@ class ImaginaryEyes(nn.Module):
         if self.layout == "polar":
             return self.polar.ring_spacing
         return max((self.bev.x_max - self.bev.x_min) / self.shape[1], (self.bev.y_max - self.bev.y_min) / self.shape[0])
-
-    def depths(self, cameras: CameraRig) -> Tensor:
-        """(B, N, Q) each eye's depth (camera z, metres) in every camera; needs eyes at one height."""
-        b = cameras.batch_size
-        points = self.positions[None].expand(b, -1, -1).to(cameras.intrinsics.dtype)
-        return cameras.project(points)[1]
 
     @property
     def wraps(self) -> bool:
