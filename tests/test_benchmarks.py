@@ -67,3 +67,32 @@ def test_bench_stages_reports_every_stage(tmp_path: Path) -> None:
     rows = json.loads(out.read_text())["precisions"]["fp32"]["rows"]
     assert [r["stage"] for r in rows] == ["backbone", "image encoder", "decoder", "polar->BEV", "BEV encoder", "heads", "total"]
     assert rows[0]["gflop"] > 0 and rows[-1]["seconds"] >= rows[0]["seconds"]
+
+
+@pytest.mark.slow
+def test_bench_data_trains_on_growing_worlds_and_scores_them_on_an_unseen_one(tmp_path: Path) -> None:
+    out = tmp_path / "data"
+    common = ["--world", "tiny", "--seeds", "0", "--steps", "2", "--score-set", "blocks=[3, 3]", "--set", "train.workers=0",
+              "--out", str(out)]
+    printed = run("bench_data.py", "--train-scenes", "1,2", *common)
+    table = json.loads((out / "data.json").read_text())
+    assert [row["train_samples"] for row in table["rows"]] == [4, 8] and table["steps"] == 2
+    assert table["score_splits"] == ["synth_val", "synth_train"] and (out / "data.png").is_file()
+    for row in table["rows"]:
+        for split in table["score_splits"]:
+            assert 0.0 <= row["scores"][split]["mAP"]["mean"] <= 1.0 and len(row["scores"][split]["NDS"]["runs"]) == 1
+    # the larger world holds the smaller one's drive: the same first scene, sample for sample
+    scenes = [json.loads((out / f"world-{n}" / "world" / "v1.0-synth" / "scene.json").read_text()) for n in (1, 2)]
+    assert scenes[0][0] == scenes[1][0] and len(scenes[1]) == 3
+    assert "| 2 | 8 |" in printed
+    # a finished table is reused as it is; other steps are refused rather than mixed in
+    again = run("bench_data.py", "--train-scenes", "1,2", *common)
+    assert again.splitlines()[-1] == printed.splitlines()[-1]
+    assert json.loads((out / "data.json").read_text())["rows"] == table["rows"]
+    other = [*common[:5], "3", *common[6:]]
+    refused = subprocess.run([sys.executable, str(BENCHMARKS / "bench_data.py"), "--train-scenes", "1", *other],
+                             capture_output=True, text=True)
+    assert refused.returncode == 2 and refused.stderr.count("\n") == 1 and "train.max_steps=2" in refused.stderr
+    bad = subprocess.run([sys.executable, str(BENCHMARKS / "bench_data.py"), "--train-scenes", "0", "--out", str(tmp_path / "no")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: --train-scenes:") and not (tmp_path / "no").exists()
