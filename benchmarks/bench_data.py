@@ -86,7 +86,7 @@ def _plot(rows: list[dict], splits: list[str], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    fig, ax = plt.subplots(figsize=(8.6, 4.0), dpi=110)
     samples = [r["train_samples"] for r in rows]
     for key in ("mAP", "NDS", "iou/drivable_area", "mIoU", "car AP"):
         colour = None
@@ -102,7 +102,7 @@ def _plot(rows: list[dict], splits: list[str], path: Path) -> None:
     ax.set_xlabel("training samples (the same optimiser steps)")
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncols=2)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     ax.set_title("more data, same steps: devkit metrics on a world no run saw", fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
