@@ -33,7 +33,7 @@ from ablation_table import DISTANCE, METRICS, cell, summary  # noqa: E402
 from bench_ablations import _distance, _train  # noqa: E402
 
 
-def _positive_ints(text: str, flag: str, zero: bool = False) -> list[int]:
+def _positive_ints(text: str, flag: str, example: str, zero: bool = False) -> list[int]:
     from ego3rt.errors import UserError
 
     try:
@@ -42,7 +42,7 @@ def _positive_ints(text: str, flag: str, zero: bool = False) -> list[int]:
         values = []
     if not values or min(values) < (0 if zero else 1):
         kind = "non-negative" if zero else "positive"
-        raise UserError(f"{flag}: expected {kind} integers separated by commas, like 9,36,135, got {text!r}")
+        raise UserError(f"{flag}: expected {kind} integers separated by commas, like {example}, got {text!r}")
     return values
 
 
@@ -148,8 +148,8 @@ def main() -> int:
     args = parser.parse_args()
     score_set = ["blocks=[4, 6]"] if args.score_set is None else args.score_set
     try:
-        scenes = _positive_ints(args.train_scenes, "--train-scenes")
-        seeds = _positive_ints(args.seeds, "--seeds", zero=True)
+        scenes = _positive_ints(args.train_scenes, "--train-scenes", "9,36,135")
+        seeds = _positive_ints(args.seeds, "--seeds", "0,1", zero=True)
         if args.steps is not None and args.steps < 1:
             raise UserError(f"--steps: expected a positive integer, got {args.steps}")
         synth = load_synth_config(args.world)
