@@ -168,7 +168,10 @@ def _train(name: str, seed: int, overrides: list[str], args, data: list[str], ep
         started = time.perf_counter()
         finished = subprocess.run(command, capture_output=True, text=True)
         if finished.returncode != 0:
-            raise RuntimeError(f"{name} seed {seed}: training failed: {finished.stderr.strip().splitlines()[-1:]}")
+            last = (finished.stderr.strip().splitlines() or [f"exit {finished.returncode}"])[-1].removeprefix("error: ")
+            from ego3rt.errors import UserError
+
+            raise UserError(f"{name} seed {seed}: training in {out} failed: {last}")
         done.write_text(json.dumps({"train_minutes": (time.perf_counter() - started) / 60}))
         metrics_files = sorted((out / "eval").glob("step_*/metrics.json"))
     from ego3rt.eval.pipeline import headline

@@ -93,6 +93,12 @@ def test_bench_data_trains_on_growing_worlds_and_scores_them_on_an_unseen_one(tm
     refused = subprocess.run([sys.executable, str(BENCHMARKS / "bench_data.py"), "--train-scenes", "1", *other],
                              capture_output=True, text=True)
     assert refused.returncode == 2 and refused.stderr.count("\n") == 1 and "train.max_steps=2" in refused.stderr
+    # a training that fails ends the benchmark in its one error line, not a traceback
+    failing = [*common[:-1], str(tmp_path / "failing"), "--set", "train.workers=2", "--set", "train.batch_size=64"]
+    failed = subprocess.run([sys.executable, str(BENCHMARKS / "bench_data.py"), "--train-scenes", "1", *failing],
+                            capture_output=True, text=True)
+    assert failed.returncode == 2 and failed.stderr.count("\n") == 1 and "Traceback" not in failed.stderr
+    assert failed.stderr.startswith("error: scenes1 seed 0: training in ") and "no training batches of 64" in failed.stderr
     bad = subprocess.run([sys.executable, str(BENCHMARKS / "bench_data.py"), "--train-scenes", "0", "--out", str(tmp_path / "no")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.startswith("error: --train-scenes:") and not (tmp_path / "no").exists()
