@@ -23,10 +23,12 @@ BENCHMARKS = {
     "eval": ["bench_eval.py"],
     "deploy": ["bench_deploy.py"],
     "stages": ["bench_stages.py"],
+    "ceiling": ["bench_depth_ceiling.py"],
 }
 QUICK = {"mvaa": ["--fraction", "0.25"], "model": ["--presets", "light,tiny"], "synth": ["--sizes", "352x198", "800x450"],
          "loader": ["--samples", "8"], "train": ["--steps", "4"], "eval": ["--repeat", "1"],
-         "deploy": ["--repeats", "3"], "stages": ["--preset", "light"]}
+         "deploy": ["--repeats", "3"], "stages": ["--preset", "light"],
+         "ceiling": ["--world", "tiny", "--out", "runs/bench/depth_ceiling_tiny"]}
 
 
 def main() -> int:
