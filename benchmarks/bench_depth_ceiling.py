@@ -21,8 +21,9 @@ pixel:
 - ``row+width``: the contact row and the box's apparent width (the column extent of its 8 corners),
   each with its own uniform half-pixel error, combined by inverse variance.
   The width cue is the optimistic one: it assumes the object's true size is known.
-- ``exact``: no error, the reference. Only boxes whose centre projects inside some image are
-  predicted, so this row is the ceiling of a camera-only detector on the split, not 1.0.
+- ``exact``: no error, the reference, always scored (``--cues`` picks the others). Only boxes whose
+  centre projects inside some image are predicted (in every row), so it misses the few that no image
+  holds and reads just under 1.0.
 
 Scale s multiplies the root's image size and intrinsics (1: its own images; the demo world's
 352x198 at 2 is 704x396). Each scale's pixel derivatives grow by s and its delta by 1/s.
