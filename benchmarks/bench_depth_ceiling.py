@@ -70,24 +70,14 @@ def _corners(center: np.ndarray, size: tuple[float, float, float], rotation: Any
 
 
 class CameraView:
-    """One camera of one sample: its global pose and intrinsics (the devkit's sample_data tables)."""
+    """One camera of one sample in global coordinates, from a one-camera rig of
+    :class:`ego3rt.eval.overlap.SampleCameras` (the devkit's calibration and ego poses)."""
 
-    def __init__(self, nusc: Any, sample_data_token: str) -> None:
-        from pyquaternion import Quaternion
-
-        sd = nusc.get("sample_data", sample_data_token)
-        cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
-        pose = nusc.get("ego_pose", sd["ego_pose_token"])
-        ego_from_cam = np.eye(4)
-        ego_from_cam[:3, :3] = Quaternion(cs["rotation"]).rotation_matrix
-        ego_from_cam[:3, 3] = cs["translation"]
-        global_from_ego = np.eye(4)
-        global_from_ego[:3, :3] = Quaternion(pose["rotation"]).rotation_matrix
-        global_from_ego[:3, 3] = pose["translation"]
-        self.cam_from_global = np.linalg.inv(global_from_ego @ ego_from_cam)
-        self.origin = (global_from_ego @ ego_from_cam)[:3, 3]  # the camera centre in global coordinates
-        self.intrinsic = np.array(cs["camera_intrinsic"], dtype=np.float64)
-        self.width, self.height = sd["width"], sd["height"]
+    def __init__(self, rig: Any, bev_from_global: Any) -> None:
+        self.cam_from_global = (rig.cam_from_ego[0, 0] @ bev_from_global).numpy()
+        self.origin = np.linalg.inv(self.cam_from_global)[:3, 3]  # the camera centre in global coordinates
+        self.intrinsic = rig.intrinsics[0, 0].numpy()
+        self.height, self.width = rig.image_size
 
     def to_cam(self, points_global: np.ndarray) -> np.ndarray:
         """(3, N) global -> (3, N) camera frame."""
@@ -134,14 +124,22 @@ def best_view(views: list[CameraView], center: np.ndarray) -> CameraView | None:
     return best
 
 
-def _seen_boxes(nusc: Any, gt: Any, cameras: tuple[str, ...]) -> list[dict[str, Any]]:
+def sample_views(cameras: Any, sample_token: str) -> list[CameraView]:
+    """The sample's cameras (``SampleCameras`` order: the sample's camera sample_data) as CameraViews."""
+    bev_from_global, rigs = cameras(sample_token)
+    return [CameraView(rig, bev_from_global) for rig in rigs]
+
+
+def _seen_boxes(nusc: Any, gt: Any) -> list[dict[str, Any]]:
     """Every kept ground-truth box whose centre some camera image holds, with its pixel deltas at scale 1."""
     from pyquaternion import Quaternion
 
+    from ego3rt.eval.overlap import SampleCameras
+
+    cameras = SampleCameras(nusc)
     seen = []
     for token in gt.sample_tokens:
-        sample = nusc.get("sample", token)
-        views = [CameraView(nusc, sample["data"][c]) for c in cameras if c in sample["data"]]
+        views = sample_views(cameras, token)
         for box in gt[token]:
             center = np.array(box.translation, dtype=np.float64)
             view = best_view(views, center)
@@ -187,8 +185,9 @@ def oracle_results(seen: list[dict[str, Any]], tokens: list[str], scale: float, 
     results: dict[str, list[dict[str, Any]]] = {t: [] for t in tokens}
     for token, box in boxes:
         results[token].append(box)
-    meta = {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False}
-    return {"meta": meta, "results": results}
+    from ego3rt.eval.results import DEFAULT_META
+
+    return {"meta": dict(DEFAULT_META), "results": results}
 
 
 def _car_deltas(seen: list[dict[str, Any]], scale: float) -> dict[str, float | None]:
@@ -246,7 +245,6 @@ def main(argv: list[str] | None = None) -> int:
     import io
     import json
 
-    from ego3rt.data.config import NUSCENES_CAMERAS
     from ego3rt.errors import UserError
     from ego3rt.eval.detection import _filtered_gt, evaluate_detection
     from ego3rt.eval.devkit import available_splits, guess_version, open_nuscenes, split_sample_tokens
@@ -268,6 +266,7 @@ def main(argv: list[str] | None = None) -> int:
 
         scales, cues = _parse_scales(args.scales), _parse_cues(args.cues)
         split = args.split
+        check_output_dir(args.out, "--out")  # creates nothing; before the work that fills it
         if args.data is None:
             from ego3rt.demo import prepare_world
             from ego3rt.synth.config import load_synth_config
@@ -275,7 +274,6 @@ def main(argv: list[str] | None = None) -> int:
             if args.version is not None:
                 raise UserError("--version: only with --data (a generated world has its preset's version)")
             synth = load_synth_config(args.world)
-            check_output_dir(args.out, "--out")
             args.out.mkdir(parents=True, exist_ok=True)
             world = prepare_world(args.out, synth, args.world, fresh=False)
             args.data, version, split = Path(world.dataroot), synth.version, split or synth.val_split
@@ -288,10 +286,9 @@ def main(argv: list[str] | None = None) -> int:
             if split is None:
                 raise UserError(f"--split: {args.data} has neither val nor synth_val; pass one of {', '.join(found)}")
         tokens = split_sample_tokens(nusc, split)
-        check_output_dir(args.out, "--out")  # before the work that fills it
         with contextlib.redirect_stderr(io.StringIO()):  # the devkit's progress bars
             gt = _filtered_gt(nusc, split, tokens, config_factory("detection_cvpr_2019"))
-        seen = _seen_boxes(nusc, gt, NUSCENES_CAMERAS)
+        seen = _seen_boxes(nusc, gt)
         first_camera = nusc.get("sample_data", nusc.get("sample", tokens[0])["data"]["CAM_FRONT"])
         size = (first_camera["width"], first_camera["height"])
         print(f"[bench_depth_ceiling] {split}: {len(gt.all)} boxes kept by the devkit, {len(seen)} with their "

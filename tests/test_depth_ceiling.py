@@ -35,11 +35,13 @@ def _kept_boxes(nusc, split: str):
 
 
 def test_one_delta_moves_the_contact_row_and_the_width_by_one_pixel(nusc):
+    from ego3rt.eval.overlap import SampleCameras
+
     gt = _kept_boxes(nusc, "synth_all")
+    cameras = SampleCameras(nusc)
     checked = 0
     for token in gt.sample_tokens[:3]:
-        sample = nusc.get("sample", token)
-        views = [ceiling.CameraView(nusc, sample["data"][c]) for c in ("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT")]
+        views = ceiling.sample_views(cameras, token)
         for box in gt[token]:
             center = np.array(box.translation)
             view = ceiling.best_view(views, center)
@@ -67,9 +69,13 @@ def test_one_delta_moves_the_contact_row_and_the_width_by_one_pixel(nusc):
 def test_camera_views_project_as_the_devkit_does(nusc):
     from nuscenes.utils.geometry_utils import BoxVisibility, view_points
 
+    from ego3rt.eval.overlap import SampleCameras
+
     sample = nusc.sample[0]
-    for channel in ("CAM_FRONT", "CAM_BACK_RIGHT"):
-        view = ceiling.CameraView(nusc, sample["data"][channel])
+    channels = [c for c in sample["data"] if c.startswith("CAM_")]  # SampleCameras' order: the sample's own
+    views = ceiling.sample_views(SampleCameras(nusc), sample["token"])
+    assert len(views) == len(channels) == 6
+    for channel, view in zip(channels, views):
         _, boxes, intrinsic = nusc.get_sample_data(sample["data"][channel], box_vis_level=BoxVisibility.ANY)
         assert boxes
         for box in boxes:
