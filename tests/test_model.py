@@ -45,6 +45,8 @@ def total_loss(out: Ego3RTOutput) -> torch.Tensor:
         loss = loss + out.seg.sin().mean()
     if out.depth is not None:  # the tiny preset's auxiliary depth head (training mode)
         loss = loss + out.depth.sin().mean()
+    if out.perspective is not None:  # the auxiliary perspective head (training mode)
+        loss = loss + out.perspective.sin().mean()
     return loss
 
 

@@ -37,8 +37,9 @@ class Sample:
     labels (M,) long; attributes (M,) long (-1: none); maps (5, Hs, Ws) float32 or None;
     sample_token; global_from_bev (4, 4) float64; camera_names [N], the channel of each camera slot
     (a missing camera's slot too, see ``NuScenesDataset(allow_missing_cameras=True)``; ``cameras.valid`` says which are real);
-    points (P, 3) float32 the key frame's lidar points in the BEV frame, and content_hw (N, 2) long each camera's
-    image size before padding (0 for a missing slot), or both None (only loaded for depth supervision).
+    points (P, 3) float32 the key frame's lidar points in the BEV frame, or None (only loaded for depth supervision);
+    content_hw (N, 2) long each camera's image size before padding (0 for a missing slot), or None (only loaded for
+    the depth and perspective heads' training targets).
     """
 
     images: Tensor | None
@@ -67,7 +68,7 @@ class Batch:
     lists of (M_b, 9) / (M_b,) / (M_b,); maps: (B, 5, Hs, Ws) float32 in {0, 1} on cfg.grid.seg,
     indexed [iy, ix], or None; sample_tokens [B]; global_from_bev (B, 4, 4) float64;
     camera_names [B][N_b] (each sample's slots; the padding cameras added by ``collate`` are not named);
-    points: list of (P_b, 3) BEV-frame lidar points and content_hw (B, N, 2), or both None (see :class:`Sample`).
+    points: list of (P_b, 3) BEV-frame lidar points or None; content_hw (B, N, 2) or None (see :class:`Sample`).
     """
 
     images: Tensor | None
@@ -178,7 +179,7 @@ def collate(samples: list[Sample]) -> Batch:
         camera_names=[list(s.camera_names) for s in samples],
         raw=_raw([s.raw for s in samples], n, h, w) if all(raw) else None,
         points=[s.points for s in samples] if all(have_points) else None,
-        content_hw=_content([s.content_hw for s in samples], n) if all(have_points) else None,
+        content_hw=_content([s.content_hw for s in samples], n) if all(s.content_hw is not None for s in samples) else None,
     )
 
 

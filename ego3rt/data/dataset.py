@@ -58,6 +58,7 @@ class NuScenesDataset(Dataset):
         self.bad_loads = 0
         model = getattr(cfg, "model", None)
         self.points = (train and model is not None and model.depth_head.enabled) if lidar is None else lidar
+        self.content_sizes = train and model is not None and model.perspective_head.enabled  # its targets need them
         self.missing_cameras = sorted({c for r in self.index.records for c in r.get("missing", [])},
                                       key=list(cfg.data.cameras).index)
         if self.missing_cameras:
@@ -140,5 +141,5 @@ class NuScenesDataset(Dataset):
             global_from_bev=record["global_from_bev"].clone(),
             camera_names=list(data.cameras) if "slots" in record else [cam["channel"] for cam in record["images"]],
             points=sample_points(self.root, record["lidar"]) if self.points else None,
-            content_hw=content if self.points else None,
+            content_hw=content if self.points or self.content_sizes else None,
         )

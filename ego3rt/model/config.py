@@ -230,6 +230,29 @@ class DepthHeadConfig:
 
 
 @dataclass(frozen=True)
+class PerspectiveHeadConfig:
+    """ours (the paper has none; in the spirit of BEVFormer v2's perspective supervision and FCOS3D's
+    centre + depth): an auxiliary head on one image-feature level that finds every training box in
+    every camera, as a heatmap per class of the box centres projected into the image and the depth
+    (camera z) of each centre (:mod:`ego3rt.train.perspective`).
+
+    Training only: it asks the shared image features to say, at the pixels of each object, which
+    class it is and how far its centre stands, which the eyes then read. The Gaussian of a centre has
+    CenterPoint's radius of the projected box's image extent (``gaussian_overlap``), at least ``min_radius`` cells.
+    """
+
+    enabled: bool = False
+    level: int = 0  # image-feature level (0 = the finest, stride 8)
+    gaussian_overlap: float = 0.7
+    min_radius: int = 1  # cells of that level
+
+    def __post_init__(self) -> None:
+        at_least(0, level=self.level, min_radius=self.min_radius)
+        if not 0 < self.gaussian_overlap < 1:
+            raise ValueError(f"model.perspective_head.gaussian_overlap: expected a number in (0, 1), got {self.gaussian_overlap}")
+
+
+@dataclass(frozen=True)
 class ModelConfig:
     embed_dim: int = 256
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
@@ -244,6 +267,7 @@ class ModelConfig:
     lss: LiftSplatConfig = field(default_factory=LiftSplatConfig)
     oft: OftConfig = field(default_factory=OftConfig)
     depth_head: DepthHeadConfig = field(default_factory=DepthHeadConfig)
+    perspective_head: PerspectiveHeadConfig = field(default_factory=PerspectiveHeadConfig)
     det_head: bool = True  # the training engineer's switches: --set model.seg_head=true etc.
     attr_head: bool = False
     seg_head: bool = False
@@ -265,6 +289,9 @@ class ModelConfig:
         if self.depth_head.enabled and self.depth_head.level >= len(self.backbone.out_indices):
             raise ValueError(f"model.depth_head.level: expected a level below {len(self.backbone.out_indices)} "
                              f"(model.backbone.out_indices {list(self.backbone.out_indices)}), got {self.depth_head.level}")
+        if self.perspective_head.enabled and self.perspective_head.level >= len(self.backbone.out_indices):
+            raise ValueError(f"model.perspective_head.level: expected a level below {len(self.backbone.out_indices)} "
+                             f"(model.backbone.out_indices {list(self.backbone.out_indices)}), got {self.perspective_head.level}")
         if self.depth_head.gate != "none" and (self.view_transform != "ego3rt" or self.eyes.heights):
             raise ValueError("model.depth_head.gate: needs model.view_transform 'ego3rt' and eyes at one height "
                              f"(model.eyes.heights empty), got {self.view_transform!r} and heights {list(self.eyes.heights)}")

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from torch import Tensor, nn
 
+from ego3rt.classes import DETECTION_CLASSES
 from ego3rt.geometry.camera_rig import CameraRig
 from ego3rt.geometry.grid import BevGrid, warp_bev
 from ego3rt.model.bev_encoder import BevEncoder
@@ -18,6 +19,7 @@ from ego3rt.model.heads import DetectionHead, SegmentationHead
 from ego3rt.model.image_features import ImageFeatures
 from ego3rt.model.lift_splat import LiftSplat
 from ego3rt.model.oft import OrthographicFeatures
+from ego3rt.model.perspective_head import PerspectiveHead
 from ego3rt.model.tracing import trace_back
 from ego3rt.precision import at_least_fp32, full_precision
 
@@ -27,7 +29,8 @@ class Ego3RTOutput:
     """polar (B, C, R, S) eye features (None for the lss / oft view transforms); bev (B, C, H, W) on the det grid (after the augmentation warp);
     det: one dict per task group (see :class:`DetectionHead`) or []; seg (B, 5, Hs, Ws) logits or None;
     depth (B, N, D, h_l, w_l) depth-bin logits of the auxiliary depth head, in training mode only, else None;
-    gate (B, N, Q) MVAA's depth gate of every (eye, view) pair (``model.depth_head.gate``), else None.
+    gate (B, N, Q) MVAA's depth gate of every (eye, view) pair (``model.depth_head.gate``), else None;
+    perspective (B, N, K + 1, h_l, w_l) the perspective head's class-centre logits and log depth, in training mode only, else None.
     All fp32, also when the model runs under bf16 autocast."""
 
     polar: Tensor | None
@@ -36,6 +39,7 @@ class Ego3RTOutput:
     seg: Tensor | None
     depth: Tensor | None = None
     gate: Tensor | None = None
+    perspective: Tensor | None = None
 
 
 class Ego3RT(nn.Module):
@@ -57,6 +61,9 @@ class Ego3RT(nn.Module):
         self.det_head = DetectionHead(dim, cfg.heads.det_channels, cfg.heads.heatmap_bias, cfg.attr_head) if cfg.det_head else None
         self.seg_head = SegmentationHead(dim, seg_grid.shape, cfg.heads.seg_channels) if cfg.seg_head else None
         self.depth_head = DepthHead(dim, cfg.depth_head.bins) if cfg.depth_head.enabled else None
+        self.perspective_head = None
+        if cfg.perspective_head.enabled:
+            self.perspective_head = PerspectiveHead(dim, len(DETECTION_CLASSES), cfg.heads.heatmap_bias)
 
     def forward(self, images: Tensor, cameras: CameraRig, bev_from_aug: Tensor | None = None, check: bool = True) -> Ego3RTOutput:
         """images (B, N, 3, H, W) normalised as the backbone expects; cameras for the same (B, N) and (H, W);
@@ -73,6 +80,9 @@ class Ego3RT(nn.Module):
         gated = self.cfg.depth_head.gate != "none"
         if self.depth_head is not None and (self.training or gated):
             depth = self.depth_head(features[self.cfg.depth_head.level])        # b n d h_l w_l
+        perspective = None
+        if self.perspective_head is not None and self.training:
+            perspective = self.perspective_head(features[self.cfg.perspective_head.level])  # b n k+1 h_l w_l
         if self.lift is None:
             polar, gate = self.trace(features, cameras, depth if gated else None)  # b c r s, b n q
             with full_precision(images.device):
@@ -87,7 +97,7 @@ class Ego3RT(nn.Module):
         seg = self.seg_head(encoded) if self.seg_head is not None else None
         det = [{name: at_least_fp32(x) for name, x in task.items()} for task in det]  # fp32, whatever autocast did
         return Ego3RTOutput(polar=polar, bev=bev, det=det, seg=None if seg is None else at_least_fp32(seg),
-                            depth=depth if self.training else None, gate=gate)
+                            depth=depth if self.training else None, gate=gate, perspective=perspective)
 
     def trace(self, features: list[Tensor], cameras: CameraRig, depth: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
         """The eyes traced back into the cameras and decoded: image features L x (B, N, C, h_l, w_l)
@@ -125,8 +135,8 @@ class Ego3RT(nn.Module):
         return [p for p in self.parameters() if p.requires_grad and id(p) not in backbone]
 
     def representation_modules(self) -> list[nn.Module]:
-        """Image features (and their depth head), eyes + decoder and BEV encoder: frozen in the segmentation-only second stage."""
-        parts = (self.image_features, self.depth_head, self.eyes, self.decoder, self.lift, self.bev_encoder)
+        """Image features (and their depth and perspective heads), eyes + decoder and BEV encoder: frozen in the segmentation-only second stage."""
+        parts = (self.image_features, self.depth_head, self.perspective_head, self.eyes, self.decoder, self.lift, self.bev_encoder)
         return [m for m in parts if m is not None]
 
 

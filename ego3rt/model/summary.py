@@ -16,6 +16,7 @@ PARTS = (
     ("image_features.layers", "image encoder"),
     ("image_features.level_embedding", "level embedding"),
     ("depth_head", "depth head (training only unless gated)"),
+    ("perspective_head", "perspective head (training only)"),
     ("eyes", "eye embeddings"),
     ("decoder", "back tracing decoder"),
     ("lift", "lss / oft view transform"),

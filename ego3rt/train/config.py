@@ -82,7 +82,8 @@ class TrainConfig:
             raise ValueError(f"precision: expected 'auto', 'fp32' or 'bf16', got {self.precision!r}")
         loss = self.loss
         non_negative(**{f"loss.{k}": getattr(loss, k) for k in ("heatmap_weight", "box_weight", "attribute_weight",
-                                                                "focal_alpha", "focal_gamma", "depth_weight")})
+                                                                "focal_alpha", "focal_gamma", "depth_weight",
+                                                                "perspective_weight")})
         all_non_negative("loss.code_weights", loss.code_weights)
         all_non_negative("loss.seg_weights", loss.seg_weights)
 

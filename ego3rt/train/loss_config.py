@@ -52,6 +52,8 @@ class LossConfig:
     seg_pos_weights: tuple[float, ...] = (1.0,) * len(MAP_CLASSES)
     # ours: weight of the auxiliary depth loss (ego3rt.train.depth), used only with model.depth_head
     depth_weight: float = 1.0
+    # ours: weight of the auxiliary perspective loss (ego3rt.train.perspective), used only with model.perspective_head
+    perspective_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if len(self.code_weights) != 10:

@@ -119,6 +119,13 @@ class Ego3rtLosses:
                 raise ValueError("batch.points: model.depth_head needs the lidar points of the training samples")
             target = depth_targets(batch.points, batch.cameras, tuple(out.depth.shape[-2:]), batch.content_hw)
             terms["depth"] = loss_cfg.depth_weight * depth_loss(out.depth, target, cfg.model.depth_head)
+        if out.perspective is not None and mode != "seg_frozen" and loss_cfg.perspective_weight > 0:
+            from ego3rt.train.perspective import perspective_loss, perspective_targets
+
+            target = perspective_targets(batch.boxes, batch.labels, batch.cameras, tuple(out.perspective.shape[-2:]),
+                                         cfg.model.perspective_head, batch.content_hw)
+            for name, value in perspective_loss(out.perspective, target, loss_cfg.focal_alpha, loss_cfg.focal_gamma).items():
+                terms[f"perspective.{name}"] = loss_cfg.perspective_weight * value
         return terms
 
 
