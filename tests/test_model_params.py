@@ -12,6 +12,7 @@ MAIN_GOLDEN = {
     "image encoder": 4_282_128,
     "level embedding": 768,
     "depth head (training only unless gated)": 0,
+    "perspective head (training only)": 0,
     "eye embeddings": 10_485_760,    # 80 * 256 eyes * (256 content + 256 position)
     "back tracing decoder": 8_138_240,
     "lss / oft view transform": 0,
@@ -33,9 +34,11 @@ def test_main_preset_parameter_count_is_stable() -> None:
 
 def test_every_part_of_the_tiny_preset_and_its_variants_is_counted() -> None:
     for overrides in ([], ["model.view_transform=lss"], ["model.view_transform=oft"], ["model.depth_head.enabled=false"],
-                      ["model.depth_head.gate=visible"]):
+                      ["model.depth_head.gate=visible"], ["model.perspective_head.enabled=false"]):
         counts = parameter_counts(build_model(load_run_config("tiny", overrides)))
         assert counts["total"] == sum(v for k, v in counts.items() if k != "total")
     tiny = parameter_counts(build_model(load_run_config("tiny")))
     assert tiny["depth head (training only unless gated)"] == 64 * 64 * 9 + 2 * 64 + 64 * 60 + 60  # 3x3 conv, GroupNorm, 1x1 conv to 60 bins
+    # the same layers to one heatmap per detection class and the log depth
+    assert tiny["perspective head (training only)"] == 64 * 64 * 9 + 2 * 64 + 64 * 11 + 11
     assert parameter_counts(build_model(load_run_config("tiny", ["model.view_transform=lss"])))["lss / oft view transform"] > 0

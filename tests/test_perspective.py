@@ -185,7 +185,7 @@ def test_predictions_do_not_change_with_the_perspective_head():
     images, cameras = two_samples()
     torch.manual_seed(0)
     with_head = build_model(load_run_config("tiny", [*PERSPECTIVE, "data.resize_hw=[64, 96]"])).eval()
-    without = build_model(load_run_config("tiny", ["data.resize_hw=[64, 96]"])).eval()
+    without = build_model(load_run_config("tiny", ["model.perspective_head.enabled=false", "data.resize_hw=[64, 96]"])).eval()
     without.load_state_dict({k: v for k, v in with_head.state_dict().items() if not k.startswith("perspective_head.")})
     a, b = with_head(images, cameras), without(images, cameras)
     torch.testing.assert_close(a.bev, b.bev)
@@ -204,7 +204,8 @@ def test_training_step_adds_the_perspective_terms(tiny_world):
     assert 0 < terms["perspective.heatmap"] < 20 and 0 < terms["perspective.depth"] < 3
     unweighted = replace(cfg, train=replace(cfg.train, loss=replace(cfg.train.loss, perspective_weight=0.0)))
     assert not any(k.startswith("perspective.") for k in Ego3rtLosses()(model, batch, cpu, unweighted))
-    plain = load_run_config("tiny", [f"data.dataroot={tiny_world.dataroot}", f"data.version={tiny_world.version}", "model.depth_head.enabled=false"])
+    plain = load_run_config("tiny", [f"data.dataroot={tiny_world.dataroot}", f"data.version={tiny_world.version}",
+                                     "model.depth_head.enabled=false", "model.perspective_head.enabled=false"])
     sample = NuScenesDataset(plain, "synth_train", train=True)[0]
     assert sample.content_hw is None and sample.points is None  # loaded only for the auxiliary heads
 

@@ -30,6 +30,11 @@ model:
   # lidar key frames (training only; README "Depth supervision"). The demo's 15 epochs, one seed, fp32, eyes at 0.8 m:
   # mAP / NDS 0.211 / 0.317 -> 0.227 / 0.321 on synth_val, 0.240 / 0.329 -> 0.269 / 0.351 on a second world.
   depth_head: {enabled: true}
+  # ours, not the paper's: per-class heatmaps of the boxes' centres projected into each camera, and their log
+  # depth, on the stride-8 features (training only; README "Perspective supervision"). The demo's 15 epochs,
+  # seeds 0 / 1, bf16: mAP 0.220 / 0.256 -> 0.253 / 0.265 on synth_val, 0.208 / 0.226 -> 0.230 / 0.237 on a
+  # second world's synth_train; better on all six (seed, split) pairs, cars unchanged.
+  perspective_head: {enabled: true}
 
 # The synthetic world's images are used at their own size (352x198 -> squeezed 330x198 -> padded 352x224).
 data:
