@@ -286,12 +286,11 @@ class ModelConfig:
                              f"(model.eyes.pillar 'apart'), got {self.decoder.mvaa_points}")
         if self.eyes.layout == "rect" and self.decoder.polar_attention:
             raise ValueError("model.decoder.polar_attention: needs model.eyes.layout 'polar' (set it false for 'rect')")
-        if self.depth_head.enabled and self.depth_head.level >= len(self.backbone.out_indices):
-            raise ValueError(f"model.depth_head.level: expected a level below {len(self.backbone.out_indices)} "
-                             f"(model.backbone.out_indices {list(self.backbone.out_indices)}), got {self.depth_head.level}")
-        if self.perspective_head.enabled and self.perspective_head.level >= len(self.backbone.out_indices):
-            raise ValueError(f"model.perspective_head.level: expected a level below {len(self.backbone.out_indices)} "
-                             f"(model.backbone.out_indices {list(self.backbone.out_indices)}), got {self.perspective_head.level}")
+        levels = len(self.backbone.out_indices)
+        for name, head in (("depth_head", self.depth_head), ("perspective_head", self.perspective_head)):
+            if head.enabled and head.level >= levels:
+                raise ValueError(f"model.{name}.level: expected a level below {levels} "
+                                 f"(model.backbone.out_indices {list(self.backbone.out_indices)}), got {head.level}")
         if self.depth_head.gate != "none" and (self.view_transform != "ego3rt" or self.eyes.heights):
             raise ValueError("model.depth_head.gate: needs model.view_transform 'ego3rt' and eyes at one height "
                              f"(model.eyes.heights empty), got {self.view_transform!r} and heights {list(self.eyes.heights)}")

@@ -125,8 +125,9 @@ def perspective_loss(output: Tensor, targets: PerspectiveTargets, alpha: float =
     with full_precision(output.device):
         output = output.float()
         heat = gaussian_focal_loss(output[:, :, :k].flatten(0, 1), targets.heatmap.flatten(0, 1), alpha, gamma)
-        heat = heat / max(targets.centres, 1)
-        if targets.centres == 0:
+        centres = targets.centres
+        heat = heat / max(centres, 1)
+        if centres == 0:
             return {"heatmap": heat, "depth": output.sum() * 0.0}
         predicted = output[:, :, k].flatten(2).gather(2, targets.index)          # b n s
         depth = (predicted - targets.log_depth).abs()[targets.mask].mean()
