@@ -116,6 +116,9 @@ SUFFIXES = {
     "depth": ["model.depth_head.enabled=true"],
     "stride4": ["model.backbone.out_indices=[1, 2, 3, 4]"],  # a stride-4 level (C2) for the encoder, MVAA and depth head
     "flip": ["data.flip_prob=0.5"],  # the image mirror in the loader
+    "det32": ["model.heads.det_channels=32"],  # the detection head's convs 32 channels wide
+    "det64": ["model.heads.det_channels=64"],  # 64 (CenterPoint's)
+    "detgroup": ["model.heads.det_shared=false"],  # each task group its own first conv of the detection head
 }
 
 
@@ -220,10 +223,11 @@ def main() -> int:
     result = {"config": args.config, "device": str(device), "threads": threads, "batch_size": cfg.train.batch_size,
               "cpu_bf16_features": list(cpu_bf16_features()), "steps": args.steps, "rows": rows, "skipped": skipped,
               "memory_kind": "cuda max_memory_allocated" if device.type == "cuda" else "process peak RSS"}
-    print(f"{'variant':<16}{'loop samples/s':>16}{'x ' + baseline['variant']:>10}{'fwd+bwd samples/s':>19}"
+    name_w = max(16, *(len(row["variant"]) + 2 for row in rows))
+    print(f"{'variant':<{name_w}}{'loop samples/s':>16}{'x ' + baseline['variant']:>10}{'fwd+bwd samples/s':>19}"
           f"{'x ' + baseline['variant']:>10}{'loop/ref':>10}{'peak MiB':>10}{'x mem':>8}")
     for row in rows:
-        print(f"{row['variant']:<16}{row['loop_samples_per_s']:>16.3f}{row['loop_speedup']:>10.2f}{row['reference_samples_per_s']:>19.3f}"
+        print(f"{row['variant']:<{name_w}}{row['loop_samples_per_s']:>16.3f}{row['loop_speedup']:>10.2f}{row['reference_samples_per_s']:>19.3f}"
               f"{row['reference_speedup']:>10.2f}{row['loop_over_reference']:>10.2f}{row['peak_memory_mib']:>10.0f}{row['memory_ratio']:>8.2f}")
     print(f"device {device}, {threads} threads, CPU bf16 units: {', '.join(cpu_bf16_features()) or 'none'}, "
           f"batch {cfg.train.batch_size}, {args.steps} steps after {args.skip}; memory: {result['memory_kind']}")

@@ -96,13 +96,17 @@ def test_tiny_every_parameter_learns() -> None:
     ("model.eyes.heights=[0.0, 1.6]",),
     ("model.eyes.heights=[0.0, 1.6]", "model.eyes.pillar=apart"),
     ("model.depth_head.gate=visible",),
-], ids=["rect-grid", "fixed-offsets", "no-polar-attention", "dense-mvaa", "pillar-heights", "pillar-apart", "depth-gate"])
+    ("model.heads.det_shared=false",),
+], ids=["rect-grid", "fixed-offsets", "no-polar-attention", "dense-mvaa", "pillar-heights", "pillar-apart", "depth-gate",
+        "det-input-per-group"])
 def test_tiny_ablations_learn(overrides) -> None:
     images, cameras = two_samples()
     model = tiny(*overrides)
     assert_every_parameter_learns(model, images, cameras)
     if "model.decoder.adaptive_offsets=false" in overrides:
         assert model.decoder.layers[0].mvaa.sampling_offsets is None
+    if "model.heads.det_shared=false" in overrides:
+        assert model.det_head.shared is None and len(model.det_head.task_inputs) == len(TASK_GROUPS)
 
 
 def test_sparse_and_dense_models_agree() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ego3rt.classes import TASK_GROUPS
 from ego3rt.config import load_run_config
 from ego3rt.model import build_model
 from ego3rt.model.summary import format_counts, parameter_counts
@@ -42,3 +43,9 @@ def test_every_part_of_the_tiny_preset_and_its_variants_is_counted() -> None:
     # the same layers to one heatmap per detection class and the log depth
     assert tiny["perspective head (training only)"] == 64 * 64 * 9 + 2 * 64 + 64 * 11 + 11
     assert parameter_counts(build_model(load_run_config("tiny", ["model.view_transform=lss"])))["lss / oft view transform"] > 0
+    # one first conv (3x3 without bias + BatchNorm) per task group instead of one for all: five more
+    cfg = load_run_config("tiny")
+    dim, channels = cfg.model.embed_dim, cfg.model.heads.det_channels
+    shared, apart = (parameter_counts(build_model(load_run_config("tiny", [f"model.heads.det_shared={v}"])))["detection head"]
+                     for v in ("true", "false"))
+    assert apart - shared == (len(TASK_GROUPS) - 1) * (dim * channels * 9 + 2 * channels)

@@ -58,7 +58,8 @@ class Ego3RT(nn.Module):
         else:
             self.lift = OrthographicFeatures(dim, cfg.oft, det_grid, len(strides))
         self.bev_encoder = BevEncoder(dim, cfg.bev_encoder.num_blocks)
-        self.det_head = DetectionHead(dim, cfg.heads.det_channels, cfg.heads.heatmap_bias, cfg.attr_head) if cfg.det_head else None
+        self.det_head = DetectionHead(dim, cfg.heads.det_channels, cfg.heads.heatmap_bias, cfg.attr_head,
+                                      cfg.heads.det_shared) if cfg.det_head else None
         self.seg_head = SegmentationHead(dim, seg_grid.shape, cfg.heads.seg_channels) if cfg.seg_head else None
         self.depth_head = DepthHead(dim, cfg.depth_head.bins) if cfg.depth_head.enabled else None
         self.perspective_head = None

@@ -39,11 +39,17 @@ def _sub_head(channels: int, out: int) -> nn.Sequential:
 
 class DetectionHead(nn.Module):
     """(B, C, H, W) -> one dict per task group: heatmap (B, n_cls, H, W) logits, reg (B, 2), height (B, 1),
-    dim (B, 3) log (l, w, h), rot (B, 2) (sin, cos), vel (B, 2) [, attr (B, 8)], all (.., H, W)."""
+    dim (B, 3) log (l, w, h), rot (B, 2) (sin, cos), vel (B, 2) [, attr (B, 8)], all (.., H, W).
 
-    def __init__(self, dim: int, channels: int = 64, heatmap_bias: float = -2.19, attributes: bool = False) -> None:
+    shared: one first conv (C -> channels) for every task group (CenterPoint), or (ours, False) one per
+    group, so that no group's box code has to pass through channels the other groups also need.
+    """
+
+    def __init__(self, dim: int, channels: int = 64, heatmap_bias: float = -2.19, attributes: bool = False,
+                 shared: bool = True) -> None:
         super().__init__()
-        self.shared = _conv_bn_relu(dim, channels)
+        self.shared = _conv_bn_relu(dim, channels) if shared else None
+        self.task_inputs = None if shared else nn.ModuleList(_conv_bn_relu(dim, channels) for _ in TASK_GROUPS)
         outputs = dict(REGRESSION_HEADS, **({"attr": NUM_ATTRIBUTES} if attributes else {}))
         self.tasks = nn.ModuleList()
         for group in TASK_GROUPS:
@@ -53,8 +59,11 @@ class DetectionHead(nn.Module):
             self.tasks.append(heads)
 
     def forward(self, bev: Tensor) -> list[dict[str, Tensor]]:
-        x = self.shared(bev)
-        return [{name: head(x) for name, head in task.items()} for task in self.tasks]
+        if self.shared is not None:
+            inputs = [self.shared(bev)] * len(self.tasks)
+        else:
+            inputs = [conv(bev) for conv in self.task_inputs]
+        return [{name: head(x) for name, head in task.items()} for task, x in zip(self.tasks, inputs)]
 
 
 class SegmentationHead(nn.Module):
