@@ -22,7 +22,11 @@ model:
     mvaa_points: 2
     ffn_dim: 128
   bev_encoder: {num_blocks: 1}
-  heads: {det_channels: 16, seg_channels: 8}
+  # ours: each task group its own first conv, 32 channels wide (was one shared 16-channel conv, through which the
+  # car and pedestrian heads learned no heading even on their training samples; README "The detection head's
+  # shared channels"). The demo's 15 epochs, seed 0, bf16: mAP 0.253 -> 0.302 on synth_val, 0.230 -> 0.286 on a
+  # second world's synth_train; the training loop as fast (2 threads: 2.04 against 2.03 samples/s).
+  heads: {det_channels: 32, det_shared: false, seg_channels: 8}
   det_head: true
   attr_head: false
   seg_head: true
