@@ -21,9 +21,7 @@ this reads the head's code at that cell and compares it with the box's, per task
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 
 import torch
 import torch.nn.functional as F
@@ -106,40 +104,29 @@ def format_rows(rows: dict[str, dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ego3rt.eval.box_codes", description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", required=True, help="checkpoint or run directory of a model with a detection head")
-    parser.add_argument("--data", required=True, help="nuScenes-format data root")
-    parser.add_argument("--split", default=None, help="split name (default: the checkpoint's data.val_split)")
-    parser.add_argument("--within", type=float, default=math.inf, help="only boxes within this many metres of the ego")
-    parser.add_argument("--out", default=None, help="also write the rows as JSON here")
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
-    args = parser.parse_args(argv)
-    try:
-        from ego3rt.eval.model_io import load_trained_model
-        from ego3rt.eval.results import write_json
-        from ego3rt.outputs import check_output_file
-        from ego3rt.train.distributed import pick_device
+    from ego3rt.eval.probe_cli import probe_parser, run_probe
 
+    parser = probe_parser("python -m ego3rt.eval.box_codes", __doc__, "checkpoint or run directory of a model with a detection head",
+                          "nuScenes-format data root")
+    parser.add_argument("--within", type=float, default=math.inf, help="only boxes within this many metres of the ego")
+    args = parser.parse_args(argv)
+
+    def check() -> None:
         if not args.within > 0:
             raise UserError(f"--within: expected a positive distance in metres, got {args.within}")
-        out = check_output_file(args.out, "--out") if args.out else None
-        model, cfg, state = load_trained_model(args.checkpoint, args.data, pick_device(args.device))
+
+    def probe(model, cfg, state, split: str) -> dict:
         if model.det_head is None:
             raise UserError(f"--checkpoint {state['path']}: its model has no detection head (model.det_head is false)")
-        split = args.split or cfg.data.val_split
         rows = box_code_errors(model, cfg, split, args.within)
         if not rows:
             raise UserError(f"--split {split}: no box of its samples has its centre on the detection grid"
                             + (f" within {args.within:g} m" if math.isfinite(args.within) else ""))
         print(f"Box codes at the objects' centre cells, {split} ({args.data}); yaw, const, axis in rad, vel, zero in m/s, offset in cells")
         print(format_rows(rows))
-        if out is not None:
-            write_json(out, {"checkpoint": str(state["path"]), "split": split, "within_m": args.within if math.isfinite(args.within) else None,
-                             "groups": rows}, indent=1)
-    except UserError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    return 0
+        return {"split": split, "within_m": args.within if math.isfinite(args.within) else None, "groups": rows}
+
+    return run_probe(args, probe, check)
 
 
 if __name__ == "__main__":

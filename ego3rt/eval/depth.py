@@ -11,10 +11,6 @@ Per band of target depth: cells, median |error| (m), median |error| / depth, the
 
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
-
 import torch
 from torch import Tensor
 
@@ -69,35 +65,23 @@ def format_rows(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ego3rt.eval.depth", description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", required=True, help="checkpoint or run directory of a model with model.depth_head")
-    parser.add_argument("--data", required=True, help="nuScenes-format data root with the split's LIDAR_TOP files")
-    parser.add_argument("--split", default=None, help="split name (default: the checkpoint's data.val_split)")
-    parser.add_argument("--out", default=None, help="also write the rows as JSON here")
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
-    args = parser.parse_args(argv)
-    try:
-        from ego3rt.eval.model_io import load_trained_model
-        from ego3rt.eval.results import write_json
-        from ego3rt.outputs import check_output_file
-        from ego3rt.train.distributed import pick_device
+    from ego3rt.eval.probe_cli import probe_parser, run_probe
 
-        out = check_output_file(args.out, "--out") if args.out else None
-        model, cfg, state = load_trained_model(args.checkpoint, args.data, pick_device(args.device))
+    parser = probe_parser("python -m ego3rt.eval.depth", __doc__, "checkpoint or run directory of a model with model.depth_head",
+                          "nuScenes-format data root with the split's LIDAR_TOP files")
+    args = parser.parse_args(argv)
+
+    def probe(model, cfg, state, split: str) -> dict:
         if model.depth_head is None:
             raise UserError(f"--checkpoint {state['path']}: its model has no depth head (model.depth_head.enabled is false)")
-        split = args.split or cfg.data.val_split
         rows = depth_errors(model, cfg, split)
         if not rows:
             raise UserError(f"--split {split}: no lidar return of its samples falls in a camera image")
         print(f"Depth head on {split} ({args.data}): expected depth against the nearest lidar return per cell")
         print(format_rows(rows))
-        if out is not None:
-            write_json(out, {"checkpoint": str(state["path"]), "split": split, "rows": rows}, indent=1)
-    except UserError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    return 0
+        return {"split": split, "rows": rows}
+
+    return run_probe(args, probe)
 
 
 if __name__ == "__main__":
