@@ -47,7 +47,7 @@ data:
   val_split: synth_val
 
 # From scratch on the CPU: a short warm-up, a higher lr, and the backbone at the full lr
-# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps): 11.6 min on 2 cores in bf16 (AVX512-BF16, no AMX; `make demo` 14.2 min with the venv, 2026-12-24; 18.6 on another machine of that kind).
+# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps): 16.6 min on 2 cores in bf16 (AVX512-BF16, no AMX; `make demo` 17.9 min without the venv, 2026-12-24; the previous head 11.6 min on a machine of the same kind).
 train:
   mode: joint
   epochs: 15
