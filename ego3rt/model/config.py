@@ -140,7 +140,7 @@ class BevEncoderConfig:
 class HeadsConfig:
     det_channels: int = 64
     # ours (True: CenterPoint's one first conv for every task group): False gives each group its own
-    # (README "Cars' box codes through shared channels")
+    # (README "The detection head's shared channels")
     det_shared: bool = True
     heatmap_bias: float = -2.19  # ours: CenterNet's prior; the authors' config uses -8
     seg_channels: int = 64
