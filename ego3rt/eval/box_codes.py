@@ -83,13 +83,10 @@ def box_code_errors(model, cfg, split: str, within: float = math.inf, batch_size
             cells = torch.stack([target.index % width, target.index // width], -1).float() + target.code[..., :2]
             near = grid.metric_from_pixel(cells).norm(dim=-1) < within
             mine = target.centre & target.mask & near
-            kept[t].append(tuple(x[mine].cpu() for x in (code, target.code, target.code_valid, peak)))
-    rows = {}
-    for group, parts in zip(TASK_GROUPS, kept):
-        code, target, valid, peak = (torch.cat(x) for x in zip(*parts)) if parts else (torch.empty(0),) * 4
-        if len(code):
-            rows[group_name(group)] = group_errors(code, target, valid, peak)
-    return rows
+            if mine.any():
+                kept[t].append(tuple(x[mine].cpu() for x in (code, target.code, target.code_valid, peak)))
+    return {group_name(group): group_errors(*(torch.cat(x) for x in zip(*parts)))
+            for group, parts in zip(TASK_GROUPS, kept) if parts}
 
 
 def format_rows(rows: dict[str, dict]) -> str:
