@@ -119,6 +119,8 @@ SUFFIXES = {
     "det32": ["model.heads.det_channels=32"],  # the detection head's convs 32 channels wide
     "det64": ["model.heads.det_channels=64"],  # 64 (CenterPoint's)
     "detgroup": ["model.heads.det_shared=false"],  # each task group its own first conv of the detection head
+    "in192": ["data.resize_hw=[192, 352]"],  # every image resized to 352x192 (198 rows squeezed), nothing padded
+    "crop": ["data.resize_scale=[1.0, 1.0]", "data.to_divisor=crop"],  # unsqueezed and cut to a multiple of 32: 352x192
 }
 
 

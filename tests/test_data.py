@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,10 @@ AUGMENTATIONS = {
     "jitter_down": ["data.resize_jitter=[0.7, 0.9]"],  # resized down, padded back
     "crop_jitter_flip": ["data.resize_hw=[120, 200]", "data.crop_hw=[96, 160]", "data.resize_jitter=[0.75, 1.3]",
                          "data.flip_prob=1.0"],
+    # cut to a multiple of 32 instead of padded: 100x170 -> 96x160 (4 rows off the top, 5 columns off each side)
+    "crop_to_divisor": ["data.resize_hw=[100, 170]", "data.to_divisor=crop"],
+    "crop_to_divisor_random_flip": ["data.resize_hw=[100, 170]", "data.to_divisor=crop", "data.random_crop=true",
+                                    "data.flip_prob=1.0"],
 }
 
 
@@ -52,6 +57,15 @@ def _resized_hw(cfg) -> tuple[int, int]:
         return tuple(cfg.data.resize_hw)
     sx, sy = cfg.data.resize_scale
     return round(90 * sy), round(160 * sx)
+
+
+def _kept_hw(cfg) -> tuple[int, int]:
+    """The (H, W) of the image that is kept after resizing and cropping (before any padding)."""
+    h, w = cfg.data.crop_hw or _resized_hw(cfg)
+    if cfg.data.to_divisor == "crop":
+        d = cfg.data.pad_divisor
+        return h // d * d, w // d * d
+    return h, w
 
 
 def test_default_input_geometry_is_the_official_one() -> None:
@@ -69,7 +83,7 @@ def _pixels_and_depth(batch: Batch, points: torch.Tensor) -> tuple[torch.Tensor,
     return pixels[0].double(), depth[0].double()
 
 
-@pytest.mark.parametrize("name", ["identity", "default_scale", "nonuniform_resize", "upscale_crop"])
+@pytest.mark.parametrize("name", ["identity", "default_scale", "nonuniform_resize", "upscale_crop", "crop_to_divisor"])
 def test_gt_corners_project_like_the_devkit(world: Path, nusc, name: str) -> None:
     """Corners of the batch's boxes through the batch's CameraRig == devkit get_sample_data + view_points (1e-3 px)."""
     from nuscenes.utils.geometry_utils import BoxVisibility, view_points
@@ -92,7 +106,7 @@ def test_gt_corners_project_like_the_devkit(world: Path, nusc, name: str) -> Non
             geometry_ref = ref.copy()
             resized = _resized_hw(cfg)
             sx, sy = resized[1] / 160, resized[0] / 90
-            crop = cfg.data.crop_hw or resized
+            crop = _kept_hw(cfg)
             top, left = resized[0] - crop[0], (resized[1] - crop[1]) // 2
             geometry_ref[:, 0] = ref[:, 0] * sx - left
             geometry_ref[:, 1] = ref[:, 1] * sy - top
@@ -206,13 +220,35 @@ def test_images_boxes_and_maps_stay_consistent_under_augmentation(world: Path, n
         marker_bev = transform_points(batch.cameras.ego_from_cam[0, c], marker[None])  # 1 3
         pixels, _, visible = batch.cameras.project(marker_bev[None])
         assert visible[0, c, 0]
-        u, v = _marker_centroid(batch.images[0, c], cfg.data.normalization, cfg.data.crop_hw or _resized_hw(cfg))
+        u, v = _marker_centroid(batch.images[0, c], cfg.data.normalization, _kept_hw(cfg))
         assert abs(u - float(pixels[0, c, 0, 0])) < 0.1 and abs(v - float(pixels[0, c, 0, 1])) < 0.1, (c, u, v, pixels[0, c, 0])
     torch.testing.assert_close(sample.boxes, reference.boxes, equal_nan=True)
     assert torch.equal(sample.maps, reference.maps)
     torch.testing.assert_close(sample.cameras.ego_from_cam, reference.cameras.ego_from_cam)
     mirrored = train and "data.flip_prob=1.0" in AUGMENTATIONS[name]
     assert bool((batch.cameras.intrinsics[0, :, 0, 0] < 0).all()) == mirrored  # mirrored images have fx < 0
+
+
+def test_to_divisor_crop_cuts_instead_of_padding() -> None:
+    """"crop" keeps the largest multiple of pad_divisor inside the image, bottom centre, and pads nothing."""
+    from ego3rt.config.schema import Config
+    from ego3rt.data.images import plan_geometry
+
+    demo = replace(Config().data, resize_scale=(1.0, 1.0), to_divisor="crop")
+    geometry = plan_geometry((198, 352), demo, train=False)  # the synthetic demo world's images
+    assert (geometry.cropped_hw, geometry.padded_hw, geometry.top, geometry.left) == ((192, 352), (192, 352), 6, 0)
+    padded = plan_geometry((198, 352), replace(demo, to_divisor="pad"), train=False)
+    assert (padded.cropped_hw, padded.padded_hw, padded.top) == ((198, 352), (224, 352), 0)
+    official = plan_geometry((900, 1600), replace(Config().data, to_divisor="crop"), train=False)  # 1500x900, cut
+    assert (official.cropped_hw, official.padded_hw, official.top, official.left) == ((896, 1472), (896, 1472), 4, 14)
+    k = torch.tensor([[276.0, 0.0, 176.0], [0.0, 276.0, 99.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    torch.testing.assert_close(geometry.intrinsics(k)[1, 2], torch.tensor(93.0, dtype=torch.float64))  # cy - 6 rows
+    with pytest.raises(ValueError, match="to_divisor: crop needs an image of at least pad_divisor"):
+        replace(demo, resize_hw=(20, 300))
+    from ego3rt.errors import UserError
+
+    with pytest.raises(UserError, match=r"data.to_divisor: crop: the image \[20, 37\] \(H, W\) is smaller than data.pad_divisor 32"):
+        plan_geometry((20, 37), demo, train=False)
 
 
 def test_flip_mirrors_the_pixels_and_draws_only_when_on(world: Path) -> None:

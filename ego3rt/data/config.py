@@ -19,6 +19,7 @@ class DataConfig:
         source (H0, W0) --resize--> resize_hw, or (H0 * sy, W0 * sx) by resize_scale
                         [training: x s ~ U(resize_jitter)] --crop--> crop_hw (or what evaluation keeps)
                         --mirror (training, flip_prob)--> --pad right/bottom--> multiple of pad_divisor
+                                                              (to_divisor "crop": cut to one, before the mirror)
 
     Official: 1600x900 -> 1500x900 (fx, cx * 0.9375) -> pad to 1504x928, caffe BGR, std 1. The
     default resize_scale (0.9375, 1) gives exactly that on nuScenes, and the same non-uniform
@@ -49,6 +50,11 @@ class DataConfig:
     # BEV targets are unchanged (the image-view flip of BEVDet's augmentation). 0: never (the authors').
     flip_prob: float = 0.0
     pad_divisor: int = 32
+    # How an image that is not a multiple of pad_divisor becomes one: "pad" adds zeros on the right and
+    # bottom (the authors'); "crop" (ours) cuts it to the largest multiple inside, as crop_hw cuts (evaluation
+    # keeps the bottom centre: the sky goes, the road stays; training with random_crop: a random offset), so
+    # the network computes no padding. A synthetic 352x198 image: 352x192 instead of 352x224.
+    to_divisor: Literal["pad", "crop"] = "pad"
     # "caffe": BGR, minus mean, std 1 (the authors' ResNet); "imagenet": RGB in [0, 1], ImageNet mean/std;
     # "auto": what the backbone weights expect (model.backbone.pretrained; caffe without a file),
     # resolved when the config is loaded and recorded so in every checkpoint (ego3rt.pretrained).
@@ -90,6 +96,10 @@ class DataConfig:
             raise ValueError(f"crop_hw: expected no larger than resize_hw {self.resize_hw}, got {self.crop_hw}")
         if self.pad_divisor <= 0:
             raise ValueError(f"pad_divisor: expected a positive integer, got {self.pad_divisor}")
+        kept = self.crop_hw or self.resize_hw
+        if self.to_divisor == "crop" and kept is not None and min(kept) < self.pad_divisor:
+            raise ValueError(f"to_divisor: crop needs an image of at least pad_divisor ({self.pad_divisor}) pixels a side, "
+                             f"got {list(kept)} (H, W)")
         if len(set(self.cameras)) != len(self.cameras) or not all(self.cameras):
             raise ValueError(f"cameras: expected distinct camera channels, got {list(self.cameras)}")
         non_negative(brightness=self.brightness)

@@ -137,7 +137,8 @@ def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random
 
     With resize jitter the image is resized by a further s ~ U(low, high), then cut at a random
     offset to the size evaluation keeps (s > 1) or kept whole (s < 1); either way it is padded to
-    evaluation's padded size, so batch shapes do not depend on the draw.
+    evaluation's padded size, so batch shapes do not depend on the draw. ``to_divisor`` "crop" cuts
+    the kept size down to a multiple of ``pad_divisor`` (nothing is then padded but jitter's shrink).
     """
     rng = rng or random
     if data_cfg.resize_hw is not None:
@@ -149,6 +150,10 @@ def plan_geometry(source_hw: tuple[int, int], data_cfg, train: bool, rng: random
     if cropped[0] > resized[0] or cropped[1] > resized[1]:
         raise UserError(f"data.crop_hw: {list(cropped)} is larger than the resized image {list(resized)} (H, W)")
     d = data_cfg.pad_divisor
+    if data_cfg.to_divisor == "crop":
+        if min(cropped) < d:
+            raise UserError(f"data.to_divisor: crop: the image {list(cropped)} (H, W) is smaller than data.pad_divisor {d}")
+        cropped = (cropped[0] // d * d, cropped[1] // d * d)
     padded = (math.ceil(cropped[0] / d) * d, math.ceil(cropped[1] / d) * d)
     jitter = train and tuple(data_cfg.resize_jitter) != (1.0, 1.0)
     if jitter:
