@@ -1,7 +1,7 @@
 """Inference routes side by side at the demo's input: eager fp32 (reference), eager bf16, compiled, onnxruntime.
 
 The tiny preset (or a checkpoint's model) on one frame of 6 cameras at the synthetic demo world's size
-(352x198 images -> squeezed to 330x198 -> padded 352x224), batch 1, forward only, the same inputs for
+(352x198 images, resized to the tiny preset's 352x192), batch 1, forward only, the same inputs for
 every route. Rows:
 
     eager fp32          the model as ``Predictor`` runs it on the CPU (sparse MVAA, valid cameras only)
@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 import torch._dynamo
 
-DEMO_INPUT = (352, 224)  # W, H of the network input for the demo world's 352x198 images under the tiny preset
+DEMO_INPUT = (352, 192)  # W, H of the network input for the demo world's 352x198 images under the tiny preset (data.resize_hw)
 
 
 def build(checkpoint: str | None):

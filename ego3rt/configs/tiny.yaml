@@ -40,14 +40,22 @@ model:
   # second world's synth_train; better on all six (seed, split) pairs, cars unchanged.
   perspective_head: {enabled: true}
 
-# The synthetic world's images are used at their own size (352x198 -> squeezed 330x198 -> padded 352x224).
+# ours: every camera resized to 352x192 (H 192, W 352: a multiple of 32, nothing padded), whatever the source
+# size. The authors' pipeline (x 0.9375 across, then padding) made the demo's 352x198 images a 352x224 input with
+# 17 % zeros. The demo's 15 epochs, seeds 0 / 1, bf16: a training step 1.09-1.13x as fast, mAP -0.007 / NDS -0.005
+# on the mean of six (seed, split) pairs (README "Barely visible boxes out of the training targets").
+# ours: boxes under 40 % visible in the cameras (nuScenes visibility level 1) are left out of the training targets
+# only; evaluation scores every box the devkit keeps. At 352x192, seeds 0 / 1: mAP +0.017, NDS +0.014, mATE -0.04
+# on the mean of six pairs, better on five; pedestrians +0.03 AP.
 data:
+  resize_hw: [192, 352]
+  min_train_visibility: 2
   version: v1.0-synth
   train_split: synth_train
   val_split: synth_val
 
 # From scratch on the CPU: a short warm-up, a higher lr, and the backbone at the full lr
-# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps): 16.6 min on 2 cores in bf16 (AVX512-BF16, no AMX; `make demo` 17.9 min without the venv, 2026-12-24; the previous head 11.6 min on a machine of the same kind).
+# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps); the time `make demo` takes: README "What the main job reaches".
 train:
   mode: joint
   epochs: 15
