@@ -121,6 +121,7 @@ SUFFIXES = {
     "detgroup": ["model.heads.det_shared=false"],  # each task group its own first conv of the detection head
     "in192": ["data.resize_hw=[192, 352]"],  # every image resized to 352x192 (198 rows squeezed), nothing padded
     "crop": ["data.resize_scale=[1.0, 1.0]", "data.to_divisor=crop"],  # unsqueezed and cut to a multiple of 32: 352x192
+    "squeeze": ["data.resize_hw=null"],  # the authors' x 0.9375 squeeze and padding (352x198 -> 330x198 in 352x224)
 }
 
 
@@ -172,6 +173,11 @@ def main() -> int:
     if unknown or not variants:
         print(f"error: --variants: expected names among {', '.join(VARIANTS)} (each optionally +{' +'.join(SUFFIXES)}), "
               f"got {args.variants!r}", file=sys.stderr)
+        return 2
+    repeated = sorted({v for v in variants if variants.count(v) > 1})
+    if repeated:
+        print(f"error: --variants: each name at most once (each runs in its own folder), got {', '.join(repeated)} twice or more",
+              file=sys.stderr)
         return 2
     torch.manual_seed(0)
 
