@@ -55,7 +55,7 @@ data:
   val_split: synth_val
 
 # From scratch on the CPU: a short warm-up, a higher lr, and the backbone at the full lr
-# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps); the time `make demo` takes: README "What the main job reaches".
+# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps): 14.9 min on 2 cores in bf16 (AVX512-BF16, no AMX; `make demo` 16.0 min without the venv, 18.1 with it, 2026-12-25).
 train:
   mode: joint
   epochs: 15
