@@ -248,8 +248,11 @@ CASES = [
          "weights do not fit the model of the config: "),
     Case("train-crop-with-the-progress-bar", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--set", "train.progress=true",
                                               "--set", "data.resize_hw=null", "--set", "data.crop_hw=[200, 200]"),
-         "data.crop_hw: [200, 200] is larger than the resized image", allowed=("run", "run/log.jsonl", "run/tensorboard",
-                                                                                   "run/tensorboard/*")),
+         "data.crop_hw: [200, 200] is larger than the resized image"),  # found when the dataset is built: nothing written
+    Case("train-to-divisor-crop-too-small", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--set", "data.resize_hw=null",
+                                             "--set", "data.resize_scale=[0.1, 0.1]", "--set", "data.to_divisor=crop",
+                                             "--set", "train.workers=2"),
+         "data.to_divisor: crop: the image [11, 20] (H, W) is smaller than data.pad_divisor 32"),
     Case("train-resume-other-config", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/c", "--resume", "--set", "train.lr=0.5"),
          "train.lr: 0.5 here, 0.001 in the checkpoint", ckpt_copy),
     # eval

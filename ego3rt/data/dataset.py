@@ -56,6 +56,8 @@ class NuScenesDataset(Dataset):
         self.root = Path(cfg.data.dataroot)
         self.index: Index = load_index(cfg, split, self.skip_bad, allow_missing=allow_missing_cameras)
         self.bad_loads = 0
+        for hw in sorted({tuple(cam["hw"]) for r in self.index.records for cam in r["images"]}):
+            plan_geometry(hw, cfg.data, train=False)  # a size the image settings cannot take fails here, before any run writes
         model = getattr(cfg, "model", None)
         self.points = (train and model is not None and model.depth_head.enabled) if lidar is None else lidar
         self.content_sizes = train and model is not None and model.perspective_head.enabled  # its targets need them
