@@ -81,7 +81,7 @@ def test_targets_match_the_devkits_projection_of_the_key_frame(tiny_world):
     camera's time -> camera) gives the same pixels and depths as our BEV-frame points and cameras."""
     from nuscenes import NuScenes
 
-    cfg = world_config(tiny_world, "data.resize_scale=[1.0, 1.0]", "data.photometric=false")
+    cfg = world_config(tiny_world, "data.resize_hw=null", "data.resize_scale=[1.0, 1.0]", "data.photometric=false")
     dataset = NuScenesDataset(cfg, "synth_train", train=True)
     batch = collate([dataset[0]])
     nusc = NuScenes(version=tiny_world.version, dataroot=str(tiny_world.dataroot), verbose=False)

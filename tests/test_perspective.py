@@ -103,7 +103,8 @@ def test_centres_and_depths_are_the_devkits_projection_of_the_annotations(tiny_w
     from nuscenes.eval.detection.utils import category_to_detection_name
     from nuscenes.utils.geometry_utils import BoxVisibility, view_points
 
-    cfg = world_config(tiny_world, "data.resize_scale=[1.0, 1.0]", "data.photometric=false")
+    cfg = world_config(tiny_world, "data.resize_hw=null", "data.resize_scale=[1.0, 1.0]", "data.photometric=false",
+                       "data.min_train_visibility=0")
     batch = collate([NuScenesDataset(cfg, "synth_train", train=True)[i] for i in (0, 3)])
     height, width = batch.cameras.image_size
     h, w = math.ceil(height / 8), math.ceil(width / 8)
