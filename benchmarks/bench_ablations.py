@@ -158,7 +158,7 @@ def _train(name: str, seed: int, overrides: list[str], args, data: list[str], ep
     out = args.out / f"{name}-seed{seed}"
     metrics_files = sorted((out / "eval").glob("step_*/metrics.json"))
     done = out / "done.json"
-    sets = [*data, *overrides, f"train.seed={seed}", f"train.epochs={epochs}", f"train.eval_every={epochs}", "train.progress=false"]
+    sets = [*data, *overrides, f"train.seed={seed}", f"train.epochs={epochs}", f"train.eval_every={math.ceil(epochs)}", "train.progress=false"]
     if done.is_file():
         _check_reusable(out, sets)
     else:
@@ -282,7 +282,7 @@ def main() -> int:
     parser.add_argument("--seeds", default="0,1")
     parser.add_argument("--variants", default="all", help="comma-separated names, or all")
     parser.add_argument("--budget", type=float, default=1.0, help="epochs as a multiple of the preset's train.epochs")
-    parser.add_argument("--epochs", type=int, help="epochs of every run (instead of --budget)")
+    parser.add_argument("--epochs", type=float, help="epochs of every run, a fraction allowed (instead of --budget)")
     parser.add_argument("--speed", action="store_true", help="also time every variant's forward at tiny and main shapes")
     parser.add_argument("--speed-only", action="store_true", help="only time the variants (no training)")
     parser.add_argument("--merge", metavar="A.json,B.json", help="no training: one table of the rows of these ablations.json files")
@@ -297,8 +297,8 @@ def main() -> int:
         return merge(args.merge, args.out, order=list(variants(load_run_config("tiny"))))
     try:
         seeds = [int(s) for s in args.seeds.split(",")]
-        if args.epochs is not None and args.epochs < 1:
-            raise UserError(f"--epochs: expected a positive integer, got {args.epochs}")
+        if args.epochs is not None and not args.epochs > 0:
+            raise UserError(f"--epochs: expected a positive number, got {args.epochs}")
         chosen = _chosen(variants(load_run_config(args.config, args.overrides)), args.variants)  # before the world is made
         from ego3rt.demo import prepare_world
         from ego3rt.synth.config import load_synth_config
@@ -315,7 +315,7 @@ def main() -> int:
         table = variants(base)
         for name in chosen:
             load_run_config(args.config, [*data, *table[name]])  # a bad variant fails before any training
-        epochs = args.epochs or max(1, round(base.train.epochs * args.budget))
+        epochs = args.epochs or base.train.epochs * args.budget
         rows: dict[str, dict] = {}
         started = time.perf_counter()
         for name in chosen:

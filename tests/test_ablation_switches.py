@@ -105,7 +105,7 @@ def test_a_finished_run_is_reused_only_with_the_settings_of_the_table(tmp_path: 
     cfg = load_run_config("tiny", sets)
     save_checkpoint(tmp_path / "run", build_model(cfg).state_dict(), {}, cfg, step=0, epoch=3, best=True)
     _check_reusable(tmp_path / "run", sets)
-    with pytest.raises(UserError, match=r"run: a finished run with train.epochs=4, this table needs 3; remove the folder"):
+    with pytest.raises(UserError, match=r"run: a finished run with train.epochs=4.0, this table needs 3; remove the folder"):
         _check_reusable(tmp_path / "run", [*sets[:2], "train.epochs=3"])
     with pytest.raises(UserError, match=r"model.view_transform='lss', this table needs 'oft'"):
         _check_reusable(tmp_path / "run", ["model.view_transform=oft"])

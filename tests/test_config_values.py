@@ -35,6 +35,8 @@ BAD = [
     ("train.min_lr=1", "train.min_lr", "a number in [0, 0.001], got 1.0"),
     ("train.backbone_lr_mult=-0.1", "train.backbone_lr_mult", "a number >= 0, got -0.1"),
     ("train.seed=-1", "train.seed", "an integer >= 0, got -1"),
+    ("train.epochs=-0.5", "train.epochs", "a finite number >= 0, got -0.5"),
+    ("train.epochs=nan", "train.epochs", "a finite number, got nan"),
     ("train.workers=-2", "train.workers", "an integer >= -1, got -2"),
     ("train.loss.seg_weights=[1, 1, -1, 1, 1]", "train.loss.seg_weights", ""),  # LossConfig words its own range
     ("train.loss.min_radius=-1", "train.loss.min_radius", f"{RADII}, got -1"),

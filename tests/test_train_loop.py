@@ -66,6 +66,23 @@ def test_resume_from_epoch_boundary(tmp_path: Path) -> None:
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_fractional_epochs_are_that_many_steps_and_resume_exactly(tmp_path: Path) -> None:
+    """epochs=2.75 at 4 steps per epoch: 11 steps, the same run as max_steps=11, ending within its third epoch."""
+    by_epochs = standin_config(epochs=2.75, accumulate=2, checkpoint_every=3)
+    train(by_epochs, tmp_path / "epochs", parts=standin_parts())
+    train(standin_config(epochs=1, max_steps=11, accumulate=2, checkpoint_every=3), tmp_path / "steps", parts=standin_parts())
+    a, b = weights(tmp_path / "epochs" / "last"), weights(tmp_path / "steps" / "last")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert load_checkpoint(tmp_path / "epochs" / "last")[1]["step"] == 11
+    # Killed during step 10 of the short last epoch (last checkpoint: step 9), then resumed to the same weights.
+    with pytest.raises(RuntimeError, match="killed"):
+        train(by_epochs, tmp_path / "resumed", parts=standin_parts(losses_fn=_crash_after(19)))
+    assert load_checkpoint(tmp_path / "resumed" / "last")[1]["step"] == 9
+    train(by_epochs, tmp_path / "resumed", resume=True, parts=standin_parts())
+    c = weights(tmp_path / "resumed" / "last")
+    assert all(torch.equal(a[k], c[k]) for k in a)
+
+
 @pytest.mark.parametrize("first, then", [(torch.bfloat16, None), (None, torch.bfloat16), (None, None)])
 def test_resuming_in_another_precision_warns(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, recwarn, first, then) -> None:
     """train.precision=auto started on a machine with bf16 and resumed on one without (or back): one warning."""

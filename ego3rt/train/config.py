@@ -12,6 +12,7 @@ iterations from 1/3 of the lr, then a cosine down to 4e-5, 24 epochs. Where we d
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -29,8 +30,9 @@ TrainMode = Literal["det", "seg", "joint", "seg_frozen"]
 class TrainConfig:
     mode: TrainMode = "det"
     init_from: str = ""  # a checkpoint whose weights start the run (not its optimiser state)
-    # Budget: max_steps > 0 (optimiser steps) overrides epochs.
-    epochs: int = 24
+    # Budget: max_steps > 0 (optimiser steps) overrides epochs. Epochs may be a fraction: the run then stops
+    # within its last epoch, after round(epochs x steps per epoch) steps.
+    epochs: float = 24
     max_steps: int = 0
     batch_size: int = 1  # per process, per micro-step
     accumulate: int = 1  # micro-steps per optimiser step
@@ -67,9 +69,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         at_least(1, batch_size=self.batch_size, accumulate=self.accumulate, keep_checkpoints=self.keep_checkpoints)
         at_least(-1, workers=self.workers)
-        at_least(0, epochs=self.epochs, max_steps=self.max_steps, seed=self.seed,
+        at_least(0, max_steps=self.max_steps, seed=self.seed,
                  warmup_steps=self.warmup_steps, log_every=self.log_every, checkpoint_every=self.checkpoint_every,
                  eval_every=self.eval_every)
+        if not (math.isfinite(self.epochs) and self.epochs >= 0):
+            raise ValueError(f"epochs: expected a finite number >= 0, got {self.epochs}")
         if self.epochs == 0 and self.max_steps == 0:
             raise ValueError("epochs: expected epochs or max_steps > 0, got both 0")
         positive(lr=self.lr, dist_timeout=self.dist_timeout)
