@@ -55,10 +55,12 @@ data:
   val_split: synth_val
 
 # From scratch on the CPU: a short warm-up, a higher lr, and the backbone at the full lr
-# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 15 epochs (675 steps): 14.9 min on 2 cores in bf16 (AVX512-BF16, no AMX; `make demo` 16.0 min without the venv, 18.1 with it, 2026-12-25).
+# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 3.75 epochs of the demo world's 360
+# training samples: 675 steps of 2, the same steps as the 15 epochs of its earlier 90 (the comments above
+# measured those); 14.9 min on 2 cores in bf16 (AVX512-BF16, no AMX, 2026-12-25).
 train:
   mode: joint
-  epochs: 15
+  epochs: 3.75
   batch_size: 2
   workers: 1
   lr: 1.0e-3
