@@ -59,3 +59,16 @@ def test_preset_files_with_base(tmp_path):
     (tmp_path / "bad.yaml").write_text("grid: [1, 2\n")
     with pytest.raises(UserError, match="not valid YAML"):
         load_run_config(tmp_path / "bad.yaml")
+
+
+def test_a_folder_named_like_a_preset_does_not_hide_it(tmp_path, monkeypatch):
+    """`ego3rt synth --preset demo` run where an earlier `--out demo` left a folder ./demo."""
+    from ego3rt.synth.config import load_synth_config
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "demo").mkdir()
+    (tmp_path / "tiny").mkdir()
+    assert load_synth_config("demo").scenes == read_preset("demo", folder="synth")["scenes"]
+    assert load_run_config("tiny").train.epochs == read_preset("tiny")["train"]["epochs"]
+    (tmp_path / "mine").write_text("grid:\n  half_extent: 48\n")  # a file is a config, whatever its name
+    assert load_run_config("mine").grid.half_extent == 48

@@ -170,7 +170,8 @@ def preset_names(folder: str = "") -> list[str]:
 def read_preset(preset: str | Path, folder: str = "", _seen: tuple[str, ...] = ()) -> dict[str, Any]:
     """The merged mapping of a preset name or YAML path, following ``base:`` chains."""
     path = Path(preset)
-    if path.suffix in (".yaml", ".yml") or path.exists():
+    # A file is a config; a folder of that name (say the ./demo a run wrote) does not hide the preset.
+    if path.suffix in (".yaml", ".yml") or path.is_file():
         try:
             text = path.read_text()
         except OSError as error:
