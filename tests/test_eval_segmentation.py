@@ -102,3 +102,23 @@ def test_meter_keys_count_each_sample_once_across_merged_meters() -> None:
     rank1.update(probs[:1], target[:1], keys=["a"])  # a padding repeat from a DistributedSampler
     rank0.merge(rank1.state())
     assert rank0.compute() == reference.compute()
+
+
+def test_a_class_absent_from_the_ground_truth_is_named_in_the_table() -> None:
+    """A split without carparks: IoU 0 as soon as one pixel is predicted, and the table says why."""
+    g = torch.Generator().manual_seed(5)
+    probs, target = torch.rand(2, 5, 4, 4, generator=g), torch.rand(2, 5, 4, 4, generator=g) > 0.5
+    target[:, 3] = False  # no carpark anywhere
+    valid = torch.ones(2, 1, 4, 4, dtype=torch.bool)
+    valid[0, :, 0] = False  # 4 of the 32 pixels not counted
+    meter = SegmentationMeter()
+    meter.update(probs, target, valid)
+    result = meter.compute()
+    expected = (target & valid).sum((0, 2, 3)).double() / valid.sum()
+    assert [result["truth_fraction"][n] for n in MAP_CLASSES] == pytest.approx(expected.tolist(), abs=1e-12)
+    assert result["truth_fraction"]["carpark_area"] == 0 and result["iou"]["carpark_area"] == 0
+    table = format_metrics({"segmentation": result})
+    carpark = next(line for line in table.splitlines() if line.startswith("carpark_area"))
+    assert carpark.endswith("(none in the ground truth)")
+    assert "carpark_area: no pixel of the split's ground truth" in table
+    assert "none in the ground truth" not in next(line for line in table.splitlines() if line.startswith("drivable_area"))

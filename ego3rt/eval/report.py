@@ -43,12 +43,16 @@ def format_metrics(metrics: dict[str, Any]) -> str:
         lines.append(f"Map segmentation IoU at threshold {seg['threshold']} ({seg.get('num_samples', '?')} samples)")
         best = seg.get("sweep", {}).get("best", {})
         lines.append(f"{'class':<22}{'IoU':>7}{'best IoU (sweep)':>20}")
+        absent = [name for name, share in seg.get("truth_fraction", {}).items() if share == 0]
         for name, iou in seg["iou"].items():
             b = best.get(name, {})
             sweep = f"{_fmt(b.get('iou'))} @ {b['threshold']:.2f}" if b.get("threshold") is not None else "-"
-            lines.append(f"{name:<22} {_fmt(iou)}{sweep:>20}")
+            lines.append(f"{name:<22} {_fmt(iou)}{sweep:>20}" + ("   (none in the ground truth)" if name in absent else ""))
         lines.append(f"{'mean':<22} {_fmt(seg.get('mIoU'))}")
         lines.append("(the sweep picks each class's threshold on this split itself: an optimistic bound, not a result)")
+        if absent:
+            lines.append(f"({', '.join(absent)}: no pixel of the split's ground truth, so every predicted pixel is a false "
+                         "positive and its IoU is 0; the mean includes it)")
     return "\n".join(lines)
 
 

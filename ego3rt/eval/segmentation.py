@@ -38,8 +38,9 @@ class SegmentationMeter:
         shape = (len(self.thresholds), len(self.class_names))  # t c
         self.intersection = torch.zeros(shape, dtype=torch.float64)
         self.union = torch.zeros(shape, dtype=torch.float64)
+        self.truth = torch.zeros(2, len(self.class_names), dtype=torch.float64)  # (ground-truth pixels, pixels counted) per class
         self.num_samples = 0  # samples added without keys
-        self._per_sample: dict[str, tuple[Tensor, Tensor]] = {}  # key -> (t c, t c)
+        self._per_sample: dict[str, tuple[Tensor, Tensor, Tensor]] = {}  # key -> (t c, t c, 2 c)
 
     @torch.no_grad()
     def update(self, probs: Tensor, target: Tensor, valid: Tensor | None = None, keys: Sequence[str] | None = None) -> None:
@@ -60,17 +61,19 @@ class SegmentationMeter:
         if valid is not None and (valid.dim() != 4 or valid.shape[0] != probs.shape[0] or valid.shape[1] not in (1, c)
                                   or valid.shape[2:] != probs.shape[2:]):
             raise ValueError(f"valid: expected shape (B, 1 or {c}, H, W), got {tuple(valid.shape)}")
-        inter_btc, union_btc = self._counts(probs, target.bool(), valid)  # b t c
+        inter_btc, union_btc, truth_b2c = self._counts(probs, target.bool(), valid)  # b t c, b t c, b 2 c
         if keys is None:
             self.intersection += inter_btc.sum(0)
             self.union += union_btc.sum(0)
+            self.truth += truth_b2c.sum(0)
             self.num_samples += probs.shape[0]
         else:
-            for key, i, u in zip(keys, inter_btc, union_btc):
-                self._per_sample.setdefault(key, (i, u))
+            for key, i, u, g in zip(keys, inter_btc, union_btc, truth_b2c):
+                self._per_sample.setdefault(key, (i, u, g))
 
-    def _counts(self, probs: Tensor, truth: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor]:
-        """Intersection and union (B, T, C) at every threshold in one pass.
+    def _counts(self, probs: Tensor, truth: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+        """Intersection and union (B, T, C) at every threshold in one pass, and (B, 2, C): the ground-truth
+        pixels and the pixels counted of each class.
 
         Each pixel's probability is bucketed between the sorted thresholds (float64, so that
         "p > t" is exact); a pixel is predicted at threshold k when its bucket is above k, so the
@@ -86,27 +89,34 @@ class SegmentationMeter:
         above = hist.flip(-1).cumsum(-1).flip(-1)[..., 1:]  # b c 2 t: pixels with p > threshold k
         inter = above[:, :, 1]  # b c t
         union = hist[:, :, 1].sum(-1, keepdim=True) + above[:, :, 0]
-        return inter.transpose(1, 2), union.transpose(1, 2)
+        truth_pixels = torch.stack([hist[:, :, 1].sum(-1), hist.sum((-2, -1))], dim=1)  # b 2 c
+        return inter.transpose(1, 2), union.transpose(1, 2), truth_pixels
 
     def state(self) -> dict[str, Any]:
         """Picklable counts, to gather from other processes and :meth:`merge`."""
-        return {"intersection": self.intersection, "union": self.union, "num_samples": self.num_samples,
+        return {"intersection": self.intersection, "union": self.union, "truth": self.truth, "num_samples": self.num_samples,
                 "per_sample": dict(self._per_sample)}
 
     def merge(self, state: dict[str, Any]) -> None:
         """Add the counts of another meter's :meth:`state` (keyed samples already seen are skipped)."""
         self.intersection = self.intersection + state["intersection"]
         self.union = self.union + state["union"]
+        self.truth = self.truth + state["truth"]
         self.num_samples += state["num_samples"]
         for key, counts in state["per_sample"].items():
             self._per_sample.setdefault(key, counts)
 
     def _totals(self) -> tuple[Tensor, Tensor, int]:
-        inter, union = self.intersection.clone(), self.union.clone()
-        for i, u in self._per_sample.values():
+        inter, union, _ = self._all_counts()
+        return inter, union, self.num_samples + len(self._per_sample)
+
+    def _all_counts(self) -> tuple[Tensor, Tensor, Tensor]:
+        inter, union, truth = self.intersection.clone(), self.union.clone(), self.truth.clone()
+        for i, u, g in self._per_sample.values():
             inter += i
             union += u
-        return inter, union, self.num_samples + len(self._per_sample)
+            truth += g
+        return inter, union, truth
 
     def iou(self) -> Tensor:
         """(T, C) IoU per threshold and class; NaN where a class is neither present nor predicted."""
@@ -117,6 +127,7 @@ class SegmentationMeter:
         """{"threshold": 0.5, "iou": {class: IoU}, "mIoU", "num_samples", "sweep": {"thresholds": [...],
         "iou": {class: [IoU per threshold]}, "best": {class: {"threshold", "iou"}}}} (NaN -> None)."""
         iou = self.iou()
+        truth = self._all_counts()[2]
         main = iou[self.main_index]
         present = main[~main.isnan()]
         best = {}
@@ -132,6 +143,10 @@ class SegmentationMeter:
             "iou": {name: _num(main[c]) for c, name in enumerate(self.class_names)},
             "mIoU": _num(present.mean()) if present.numel() else None,
             "num_samples": self._totals()[2],
+            # the share of each class's counted pixels that are ground truth: 0 means any predicted pixel is a
+            # false positive, so the class's IoU is 0 (or None when nothing is predicted either)
+            "truth_fraction": {name: _num(truth[0, c] / truth[1, c]) if truth[1, c] > 0 else None
+                               for c, name in enumerate(self.class_names)},
             "sweep": {
                 "note": "threshold sweep on the evaluated split itself (optimistic); the result is the IoU at 'threshold'",
                 "thresholds": self.thresholds.tolist(),
