@@ -244,7 +244,7 @@ CASES = [
     Case("train-val-split", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--set", "train.eval_every=1",
                              "--set", "data.val_split=nope"), "data.val_split nope: not a split of"),
     Case("train-init-from-shapes", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--set", "train.init_from={c}",
-                                    "--set", "model.heads.det_channels=32"),
+                                    "--set", "model.heads.det_channels=16"),
          "weights do not fit the model of the config: "),
     Case("train-crop-with-the-progress-bar", ("train", *TRAIN, "--data", "{w}", "--out", "{d}/run", "--set", "train.progress=true",
                                               "--set", "data.resize_hw=null", "--set", "data.crop_hw=[200, 200]"),
