@@ -155,8 +155,8 @@ def nan_weights(env: Env) -> None:
 def edited_config(env: Env) -> None:
     folder = next((ckpt_copy(env) / "checkpoints").iterdir())
     text = (folder / "config.yaml").read_text()
-    assert "det_channels: 16" in text
-    (folder / "config.yaml").write_text(text.replace("det_channels: 16", "det_channels: 32"))
+    assert "det_channels: 32" in text
+    (folder / "config.yaml").write_text(text.replace("det_channels: 32", "det_channels: 16"))
 
 
 def empty_run(env: Env) -> None:
@@ -265,7 +265,7 @@ CASES = [
     Case("eval-random-bytes", ("eval", "--checkpoint", "{d}/c", "--data", "{w}", "--out", "{d}/e"),
          "model.safetensors: corrupted", random_bytes_in_weights, fast=True),
     Case("eval-edited-config", ("eval", "--checkpoint", "{d}/c", "--data", "{w}", "--out", "{d}/e"),
-         "shape(s) differ: det_head.shared.0.weight is (16, 64, 3, 3) in the checkpoint, (32, 64, 3, 3) in the model",
+         "shape(s) differ: det_head.task_inputs.0.0.weight is (32, 64, 3, 3) in the checkpoint, (16, 64, 3, 3) in the model",
          edited_config),
     Case("eval-not-a-checkpoint", ("eval", "--checkpoint", "{d}/mine", "--data", "{w}"), "not an ego3rt checkpoint", user_folder),
     Case("eval-batch-size", ("eval", "--checkpoint", "{c}", "--data", "{w}", "--batch-size", "0"),

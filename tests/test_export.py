@@ -136,9 +136,10 @@ def test_compiled_training_step_matches_eager() -> None:
     compiled = torch.compile(wrapper, fullgraph=True)(*inputs)
     assert max_diff(compiled, eager) < 1e-3
     sum(o.square().mean() for o in compiled).backward()
-    # every parameter but the depth head's: an auxiliary training loss, not an output of the exported forward
+    # every parameter but the depth and perspective heads': auxiliary training losses, not outputs of the exported forward
     without = {name for name, p in model.named_parameters() if p.requires_grad and p.grad is None}
-    assert without == {name for name, _ in model.named_parameters() if name.startswith("depth_head.")}
+    auxiliary = {name for name, _ in model.named_parameters() if name.startswith(("depth_head.", "perspective_head."))}
+    assert auxiliary and without == auxiliary
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

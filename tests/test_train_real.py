@@ -99,6 +99,7 @@ def test_overfits_one_batch_to_devkit_map_near_one(one_sample_world, tmp_path: P
     cfg = load_run_config("tiny", [f"data.dataroot={world.dataroot}", f"data.version={world.version}",
                                    f"data.train_split={synth.train_split}", f"data.val_split={synth.train_split}",
                                    "data.resize_hw=[112, 200]", "data.photometric=false", "train.augment.enabled=false",
+                                   "data.min_train_visibility=0",  # every box the devkit scores is a target
                                    "model.seg_head=false", "train.mode=det", "train.batch_size=1",
                                    "train.workers=0", "train.progress=false", "train.log_every=10", "train.warmup_steps=5",
                                    f"train.precision={precision}", f"eval.precision={precision}",
