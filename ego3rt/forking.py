@@ -82,3 +82,22 @@ def exit_quietly_on_sigterm() -> None:
     main process raises when its next batch does not come.
     """
     signal.signal(signal.SIGTERM, lambda signum, frame: os._exit(0))
+
+
+def quiet_when_the_parent_goes() -> None:
+    """In a DataLoader worker: no traceback from a connection the main process dropped.
+
+    A worker hands its batches' shared memory to the main process over ``multiprocessing``'s
+    resource sharer, a thread that reports its failures through ``sys.excepthook``. When the main
+    process stops (a SIGTERM to it alone) while fetching one, that thread printed "Traceback ...
+    resource_sharer.py ... accept" under the command's one-line error. Connection errors (OSError,
+    EOFError) are silent in a worker; a worker's real failures reach the main process as exceptions
+    of its batches, not through this hook.
+    """
+    default = sys.excepthook
+
+    def hook(kind, value, traceback):
+        if not issubclass(kind, (OSError, EOFError)):
+            default(kind, value, traceback)
+
+    sys.excepthook = hook

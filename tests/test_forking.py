@@ -119,3 +119,18 @@ def test_a_ctrl_c_while_the_pool_forks_stops_the_block_without_a_traceback() -> 
     done = subprocess.run([sys.executable, "-c", _MID_FORK_SCRIPT], capture_output=True, text=True, timeout=120,
                           cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert (done.returncode, done.stdout, done.stderr) == (0, "stopped in the block 0\n", "")
+
+
+def test_a_loader_worker_is_quiet_about_a_dropped_connection_only(monkeypatch, capsys) -> None:
+    """The resource sharer's thread reports through sys.excepthook: silent for the main process going away."""
+    import sys
+
+    from ego3rt.forking import quiet_when_the_parent_goes
+
+    monkeypatch.setattr(sys, "excepthook", sys.__excepthook__)
+    quiet_when_the_parent_goes()
+    for kind in (ConnectionResetError, BrokenPipeError, EOFError):
+        sys.excepthook(kind, kind("gone"), None)
+    assert capsys.readouterr().err == ""
+    sys.excepthook(ValueError, ValueError("a real bug"), None)
+    assert "ValueError: a real bug" in capsys.readouterr().err

@@ -21,13 +21,15 @@ from ego3rt.data.batch import collate
 from ego3rt.data.dataset import NuScenesDataset
 from ego3rt.data.worker_errors import ReportingLoader, WorkerSafe, collate_or_failure
 from ego3rt.errors import UserError
-from ego3rt.forking import exit_quietly_on_sigterm
+from ego3rt.forking import exit_quietly_on_sigterm, quiet_when_the_parent_goes
 
 
 def init_worker(worker_id: int) -> None:
     """Seed Python's and NumPy's generators from the worker's torch seed (base seed + worker id); a
-    SIGTERM ends the worker quietly (:func:`ego3rt.forking.exit_quietly_on_sigterm`)."""
+    SIGTERM ends the worker quietly (:func:`ego3rt.forking.exit_quietly_on_sigterm`), and so does a main
+    process that went away (:func:`ego3rt.forking.quiet_when_the_parent_goes`)."""
     exit_quietly_on_sigterm()
+    quiet_when_the_parent_goes()
     seed = torch.initial_seed() % 2**32
     random.seed(seed)
     np.random.seed(seed)
