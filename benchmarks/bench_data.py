@@ -159,7 +159,7 @@ def main() -> int:
         load_synth_config(args.world, score_overrides)  # a bad override fails before any world is made
         base = load_run_config(args.config, args.overrides)
         batches = (synth.scenes - synth.val_scenes) * synth.samples_per_scene // base.train.batch_size
-        steps = args.steps or base.train.max_steps or max(1, round(base.train.epochs * math.ceil(batches / base.train.accumulate)))
+        steps = args.steps or base.train.total_steps(math.ceil(batches / base.train.accumulate))
         check_output_dir(args.out, "--out")  # before the worlds are made
         args.out.mkdir(parents=True, exist_ok=True)
         print(f"[bench_data] scoring world: --world {args.world} with {' '.join(score_overrides)}", flush=True)

@@ -106,10 +106,6 @@ class SegmentationMeter:
         for key, counts in state["per_sample"].items():
             self._per_sample.setdefault(key, counts)
 
-    def _totals(self) -> tuple[Tensor, Tensor, int]:
-        inter, union, _ = self._all_counts()
-        return inter, union, self.num_samples + len(self._per_sample)
-
     def _all_counts(self) -> tuple[Tensor, Tensor, Tensor]:
         inter, union, truth = self.intersection.clone(), self.union.clone(), self.truth.clone()
         for i, u, g in self._per_sample.values():
@@ -120,14 +116,14 @@ class SegmentationMeter:
 
     def iou(self) -> Tensor:
         """(T, C) IoU per threshold and class; NaN where a class is neither present nor predicted."""
-        inter, union, _ = self._totals()
-        return torch.where(union > 0, inter / union.clamp(min=1), torch.full_like(union, float("nan")))
+        inter, union, _ = self._all_counts()
+        return _iou(inter, union)
 
     def compute(self) -> dict[str, Any]:
         """{"threshold": 0.5, "iou": {class: IoU}, "mIoU", "num_samples", "sweep": {"thresholds": [...],
         "iou": {class: [IoU per threshold]}, "best": {class: {"threshold", "iou"}}}} (NaN -> None)."""
-        iou = self.iou()
-        truth = self._all_counts()[2]
+        inter, union, truth = self._all_counts()  # once: the per-sample counts are summed here
+        iou = _iou(inter, union)
         main = iou[self.main_index]
         present = main[~main.isnan()]
         best = {}
@@ -142,7 +138,7 @@ class SegmentationMeter:
             "threshold": self.threshold,
             "iou": {name: _num(main[c]) for c, name in enumerate(self.class_names)},
             "mIoU": _num(present.mean()) if present.numel() else None,
-            "num_samples": self._totals()[2],
+            "num_samples": self.num_samples + len(self._per_sample),
             # the share of each class's counted pixels that are ground truth: 0 means any predicted pixel is a
             # false positive, so the class's IoU is 0 (or None when nothing is predicted either)
             "truth_fraction": {name: _num(truth[0, c] / truth[1, c]) if truth[1, c] > 0 else None
@@ -154,6 +150,11 @@ class SegmentationMeter:
                 "best": best,
             },
         }
+
+
+def _iou(inter: Tensor, union: Tensor) -> Tensor:
+    """IoU of counts; NaN where the union is empty (a class neither present nor predicted)."""
+    return torch.where(union > 0, inter / union.clamp(min=1), torch.full_like(union, float("nan")))
 
 
 def _num(value: Tensor) -> float | None:

@@ -66,6 +66,10 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
+    def total_steps(self, steps_per_epoch: int) -> int:
+        """The run's optimiser steps: max_steps, else round(epochs x steps_per_epoch), at least 1."""
+        return self.max_steps or max(1, round(self.epochs * steps_per_epoch))
+
     def __post_init__(self) -> None:
         at_least(1, batch_size=self.batch_size, accumulate=self.accumulate, keep_checkpoints=self.keep_checkpoints)
         at_least(-1, workers=self.workers)

@@ -133,7 +133,7 @@ class _Trainer:
         if self.micro_per_epoch == 0:
             raise UserError(f"data: split '{self.cfg.data.train_split}' gives no training batches of {tc.batch_size}")
         self.steps_per_epoch = math.ceil(self.micro_per_epoch / tc.accumulate)
-        self.total_steps = tc.max_steps or max(1, round(tc.epochs * self.steps_per_epoch))
+        self.total_steps = tc.total_steps(self.steps_per_epoch)
         self.epochs = math.ceil(self.total_steps / self.steps_per_epoch)
         self.optimizer = build_optimizer(model, backbone, tc)
         self.scheduler = build_scheduler(self.optimizer, self.total_steps, tc)
