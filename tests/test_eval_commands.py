@@ -102,3 +102,27 @@ def test_eval_command_bad_input_is_one_line(tiny_world, checkpoint, tmp_path, ca
     assert "exactly one of --checkpoint" in capsys.readouterr().err
     assert main(["predict", "--checkpoint", str(checkpoint), "--data", str(tmp_path), "--out", str(tmp_path / "p.json")]) == 2
     assert "no table folder" in capsys.readouterr().err
+
+
+def test_bench_mirrors_scores_each_pass_and_its_none_pass_is_the_model(tiny_world, checkpoint, tmp_path, capsys) -> None:
+    """benchmarks/bench_mirrors.py: one devkit score per mirror; the "none" pass writes the results `ego3rt eval` writes."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_mirrors.py"
+    spec = importlib.util.spec_from_file_location("bench_mirrors", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    data, out = str(tiny_world.dataroot), tmp_path / "mirrors"
+    assert bench.main(["--checkpoint", str(checkpoint), "--data", data, "--split", SPLIT, "--mirrors", "none,x",
+                       "--out", str(out)]) == 0
+    table = json.loads((out / "mirrors.json").read_text())
+    assert [r["mirror"] for r in table["rows"]] == ["none", "x"]
+    assert set(table["rows"][1]["AOE"]) == set(bench.ORIENTED)
+    assert main(["eval", "--checkpoint", str(checkpoint), "--data", data, "--split", SPLIT, "--out", str(tmp_path / "ev")]) == 0
+    assert load_results(out / "none" / "results.json") == load_results(tmp_path / "ev" / "results.json")
+    assert load_results(out / "x" / "results.json") != load_results(out / "none" / "results.json")
+    capsys.readouterr()
+    assert bench.main(["--checkpoint", str(checkpoint), "--data", data, "--mirrors", "x,flip", "--out", str(tmp_path / "no")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "error: --mirrors: expected some of none, x, y separated by commas, got 'x,flip'", err
+    assert not (tmp_path / "no").exists()
