@@ -74,6 +74,13 @@ train:
   # at a positive rate of 1 / (1 + w). Read on a second world, never the demo's split; how, and what it costs:
   # README "The map at the 0.5 threshold". Plain BCE: [1, 1, 1, 1, 1].
   loss: {seg_pos_weights: [4.3, 11.6, 3.0, 31.0, 4.6]}
+  # ours: the BEV rotation and scale as the authors draw them, but no BEV mirror (theirs: x or y, p 0.5). The
+  # images are not mirrored with the BEV, so a mirrored sample pairs a car's unmirrored look with a mirrored
+  # heading; the heads do not learn to tell the two apart (a mirror-in-x pass of the trained model reads
+  # construction vehicles turned by 180 degrees). 36 training drives, 675 steps, seeds 0 / 1, bf16: mAOE
+  # 0.46 / 0.45 -> 0.35 / 0.35 and NDS 0.431 / 0.436 -> 0.450 / 0.452 on the demo's synth_val, NDS higher on
+  # all six (seed, split) pairs, mAP unchanged (README "The BEV mirror costs heading").
+  augment: {flip_prob: 0.0}
 
 # 1.5 m cells. A learned car peak spreads over its neighbour cells (1.5 m away, diagonals 2.1 m), which
 # the authors' car radius (2.0 squared metres = 1.4 m, tuned for 0.6 m cells) does not reach: circle
