@@ -7,6 +7,7 @@
 - :mod:`ego3rt.eval.segmentation`: :class:`SegmentationMeter` (IoU per map class at 0.5, a sweep).
 - :mod:`ego3rt.eval.report`: the printed table and ``metrics.json``.
 - :mod:`ego3rt.eval.inference`: :func:`run_inference`, the model -> results / IoU loop.
+- :mod:`ego3rt.eval.mirrored`: the heads reading a mirrored BEV, mapped back (`benchmarks/bench_mirrors.py`).
 """
 
 from ego3rt.eval.detection import evaluate_detection
