@@ -122,3 +122,20 @@ def test_a_class_absent_from_the_ground_truth_is_named_in_the_table() -> None:
     assert carpark.endswith("(none in the ground truth)")
     assert "carpark_area: no pixel of the split's ground truth" in table
     assert "none in the ground truth" not in next(line for line in table.splitlines() if line.startswith("drivable_area"))
+
+
+def test_a_class_neither_present_nor_predicted_has_no_iou_and_the_mean_says_so() -> None:
+    """No carpark in the truth and none predicted: IoU None, the mean over the other four, and the table says both."""
+    g = torch.Generator().manual_seed(6)
+    probs, target = torch.rand(2, 5, 4, 4, generator=g), torch.rand(2, 5, 4, 4, generator=g) > 0.5
+    target[:, 3], probs[:, 3] = False, 0.1  # no carpark, and nothing predicted at 0.5
+    meter = SegmentationMeter()
+    meter.update(probs, target)
+    result = meter.compute()
+    assert result["iou"]["carpark_area"] is None
+    others = [v for n, v in result["iou"].items() if n != "carpark_area"]
+    assert result["mIoU"] == pytest.approx(sum(others) / 4)
+    table = format_metrics({"segmentation": result})
+    assert next(line for line in table.splitlines() if line.startswith("mean")).endswith("(over 4 of 5 classes)")
+    assert "carpark_area: neither in the ground truth nor predicted at 0.5, so no IoU; the mean leaves it out" in table
+    assert "its IoU is 0; the mean includes it" not in table

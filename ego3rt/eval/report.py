@@ -48,11 +48,17 @@ def format_metrics(metrics: dict[str, Any]) -> str:
             b = best.get(name, {})
             sweep = f"{_fmt(b.get('iou'))} @ {b['threshold']:.2f}" if b.get("threshold") is not None else "-"
             lines.append(f"{name:<22} {_fmt(iou)}{sweep:>20}" + ("   (none in the ground truth)" if name in absent else ""))
-        lines.append(f"{'mean':<22} {_fmt(seg.get('mIoU'))}")
+        undefined = [name for name, iou in seg["iou"].items() if iou is None]
+        counted = f" (over {len(seg['iou']) - len(undefined)} of {len(seg['iou'])} classes)" if undefined else ""
+        lines.append(f"{'mean':<22} {_fmt(seg.get('mIoU'))}{counted}")
         lines.append("(the sweep picks each class's threshold on this split itself: an optimistic bound, not a result)")
-        if absent:
-            lines.append(f"({', '.join(absent)}: no pixel of the split's ground truth, so every predicted pixel is a false "
+        zero = [name for name in absent if name not in undefined]
+        if zero:
+            lines.append(f"({', '.join(zero)}: no pixel of the split's ground truth, so every predicted pixel is a false "
                          "positive and its IoU is 0; the mean includes it)")
+        if undefined:
+            lines.append(f"({', '.join(undefined)}: neither in the ground truth nor predicted at {seg['threshold']}, so no "
+                         "IoU; the mean leaves it out)")
     return "\n".join(lines)
 
 
