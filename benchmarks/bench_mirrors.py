@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from dataclasses import replace
 
-        from ego3rt.eval.devkit import guess_version, open_nuscenes, split_sample_tokens
+        from ego3rt.eval.devkit import version_for
         from ego3rt.eval.mirrored import MirroredPass
         from ego3rt.eval.model_io import decoder_for, load_trained_model
         from ego3rt.eval.pipeline import evaluate_model
@@ -78,9 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         model, cfg, state = load_trained_model(args.checkpoint, str(args.data), device)
         if not cfg.model.det_head:
             raise UserError(f"--checkpoint: {args.checkpoint} has no detection head to score")
-        version = args.version or (cfg.data.version if (args.data / cfg.data.version).is_dir() else guess_version(args.data))
-        cfg = replace(cfg, data=replace(cfg.data, version=version))
-        split_sample_tokens(open_nuscenes(args.data, version), args.split)  # a bad split fails before inference
+        cfg = replace(cfg, data=replace(cfg.data, version=version_for(args.data, cfg.data.version, args.version)))
         try:
             passes = [(m, MirroredPass(model, m)) for m in mirrors]
         except ValueError as error:

@@ -63,6 +63,14 @@ def guess_version(dataroot: str | Path) -> str:
     return found[0]
 
 
+def version_for(dataroot: str | Path, trained: str, asked: str | None = None) -> str:
+    """The table folder to read under ``dataroot``: ``asked`` when given, else the run's own version
+    ``trained`` when ``dataroot`` has that folder, else the only one there (:func:`guess_version`)."""
+    if asked:
+        return asked
+    return trained if (Path(dataroot) / trained).is_dir() else guess_version(dataroot)
+
+
 def available_splits(nusc) -> list[str]:
     """Split names usable with this data root: built-in ones matching the version, plus splits.json."""
     names = [name for name, suffix in _SPLIT_SUFFIX.items() if nusc.version.endswith(suffix)]

@@ -60,12 +60,12 @@ def with_eval_overrides(cfg: Any, overrides: list[str] | tuple[str, ...]) -> Any
 def load_run(checkpoint: str | Path, args: Any) -> tuple[nn.Module, Any, dict[str, Any]]:
     """:func:`load_trained_model` with the command line's --data / --version / --batch-size / --workers and
     ``--set eval.*`` applied."""
-    from ego3rt.eval.devkit import guess_version
+    from ego3rt.eval.devkit import version_for
     from ego3rt.train.distributed import pick_device
 
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     model, cfg, state = load_trained_model(checkpoint, args.data, pick_device(args.device, local_rank))
-    version = args.version or (cfg.data.version if (Path(args.data) / cfg.data.version).is_dir() else guess_version(args.data))
+    version = version_for(args.data, cfg.data.version, args.version)
     evaluation = cfg.eval if args.batch_size is None else replace(cfg.eval, batch_size=args.batch_size)
     training = cfg.train if args.workers is None else replace(cfg.train, workers=args.workers)
     cfg = replace(cfg, data=replace(cfg.data, version=version), eval=evaluation, train=training)

@@ -78,10 +78,10 @@ class Predictor:
         """One sample of a nuScenes-format root, with its own calibration and poses (boxes in its BEV frame)."""
         from ego3rt.data.images import read_image
         from ego3rt.data.records import sample_record
-        from ego3rt.eval.devkit import guess_version, open_nuscenes
+        from ego3rt.eval.devkit import open_nuscenes, version_for
 
         root = Path(dataroot)
-        version = version or (self.cfg.data.version if (root / self.cfg.data.version).is_dir() else guess_version(root))
+        version = version_for(root, self.cfg.data.version, version)
         nusc = open_nuscenes(root, version)
         try:
             nusc.get("sample", sample_token)
