@@ -1,12 +1,14 @@
 """Does longer training keep improving? The main job's preset trained for 1x, 2x and 4x its budget.
 
     .venv/bin/python benchmarks/bench_learning.py [--config tiny] [--world demo] [--multiples 1,2,4]
-        [--data DIR] [--out runs/bench/learning]
+        [--data DIR] [--score DATA:SPLIT ...] [--out runs/bench/learning]
 
 Every run starts from the same seed on the same synthetic world (generated from the ``--world``
 preset, or ``--data``) and differs only in its epoch budget (``multiple x train.epochs`` of the
 preset; the learning-rate schedule stretches with it). Each is scored on the world's validation
-split by the devkit's DetectionEval and the map IoU, as ``make demo`` scores its run. Writes
+split by the devkit's DetectionEval and the map IoU, as ``make demo`` scores its run, and on every
+``--score DATA:SPLIT`` (a split of another nuScenes-format root, e.g. a second synthetic world: the
+validation drives of one town measure partly memory of its streets). Writes
 ``learning.json``, ``learning.md`` (the table) and ``learning.png`` (metrics against training
 samples seen). Not part of CI: 1 + 2 + 4 = 7 times the demo's training time. A finished run is
 reused: ``make demo``'s ``runs/demo/train`` copied to ``OUT/x1`` (with ``--data runs/demo/world``,
@@ -24,12 +26,58 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 METRICS = ("mAP", "NDS", "mATE", "mAOE", "mAVE", "mIoU", "iou/drivable_area")
+OWN = "own validation split"
+
+
+def _flat(metrics: dict) -> dict:
+    """The headline scalars of a metrics.json, and car AP."""
+    from ego3rt.eval.pipeline import headline
+
+    per_class = {name: row["AP"] for name, row in (metrics.get("detection") or {}).get("per_class", {}).items()}
+    return {**headline(metrics), "car AP": per_class.get("car")}
+
+
+def _parse_scores(values: list[str]) -> list[tuple[str, str]]:
+    """``--score DATA:SPLIT`` values -> (data root, split), each checked against its tables before any training."""
+    from ego3rt.errors import UserError
+    from ego3rt.eval.devkit import guess_version, open_nuscenes, split_sample_tokens
+
+    pairs = []
+    for value in values:
+        data, colon, split = value.rpartition(":")
+        if not colon or not data or not split:
+            raise UserError(f"--score {value!r}: expected DATA:SPLIT, e.g. W7:synth_val")
+        if not Path(data).is_dir():
+            raise UserError(f"--score {value}: {data} is not a directory")
+        try:
+            split_sample_tokens(open_nuscenes(data, guess_version(data)), split, "split")
+        except UserError as error:
+            raise UserError(f"--score {value}: {error}") from None
+        pairs.append((data, split))
+    return pairs
+
+
+def _score_elsewhere(run: Path, data: str, split: str, out: Path) -> dict:
+    """The run's metrics on ``split`` of ``data`` (``ego3rt eval --checkpoint RUN``), reused from ``out`` when there."""
+    from dataclasses import replace
+
+    from ego3rt.eval.devkit import version_for
+    from ego3rt.eval.model_io import decoder_for, load_trained_model
+    from ego3rt.eval.pipeline import evaluate_model
+    from ego3rt.train.distributed import pick_device
+
+    path = out / "metrics.json"
+    if not path.is_file():
+        device = pick_device("auto", 0)
+        model, cfg, state = load_trained_model(run, data, device)
+        cfg = replace(cfg, data=replace(cfg.data, version=version_for(data, cfg.data.version)))
+        evaluate_model(model, cfg, split, out, device, decoder_for(cfg) if cfg.model.det_head else None,
+                       extra={"checkpoint": str(state["path"]), "step": state["step"]})
+    return _flat(json.loads(path.read_text()))
 
 
 def _run(cfg, out: Path) -> dict:
-    from ego3rt.eval.pipeline import headline
     from ego3rt.train.loop import train
-
     from ego3rt.train.pointers import holds_a_run
 
     done = out / "done.json"  # a finished run is reused (its training minutes recorded when it finished)
@@ -39,35 +87,53 @@ def _run(cfg, out: Path) -> dict:
         done.write_text(json.dumps({"train_minutes": (time.perf_counter() - started) / 60}))
     minutes = json.loads(done.read_text())["train_minutes"]
     metrics = json.loads(sorted((out / "eval").glob("step_*/metrics.json"))[-1].read_text())
-    flat = headline(metrics)
-    per_class = {name: row["AP"] for name, row in (metrics.get("detection") or {}).get("per_class", {}).items()}
-    return {**flat, "car AP": per_class.get("car"), "train_minutes": minutes, "checkpoint": str(best)}
+    return {**_flat(metrics), "train_minutes": minutes, "checkpoint": str(best)}
+
+
+def _table(rows: list[dict]) -> str:
+    header = ["budget", "samples seen", "train min", "scored on", *METRICS, "car AP"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row in rows:
+        for where, flat in [(OWN, row), *row.get("elsewhere", {}).items()]:
+            cells = [f"{row['multiple']}x ({row['epochs']} epochs)", str(row["samples_seen"]), f"{row['train_minutes']:.1f}", where]
+            cells += [f"{flat[k]:.3f}" if isinstance(flat.get(k), float) else "-" for k in (*METRICS, "car AP")]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _plot(rows: list[dict], path: Path) -> None:
+    """Metrics against samples seen: the own validation split solid, each --score split dashed (mAP, NDS, mIoU)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
     seen = [r["samples_seen"] for r in rows]
+    colours = {}
     for key in ("mAP", "NDS", "car AP", "mIoU", "iou/drivable_area", "mAOE"):
-        ax.plot(seen, [r.get(key) for r in rows], marker="o", label=key.replace("iou/", "IoU "))
+        (line,) = ax.plot(seen, [r.get(key) for r in rows], marker="o", label=key.replace("iou/", "IoU "))
+        colours[key] = line.get_color()
+    styles = iter(("--", ":", "-."))
+    for where in rows[0].get("elsewhere", {}):
+        style = next(styles, "--")
+        for key in ("mAP", "NDS", "mIoU"):
+            ax.plot(seen, [r["elsewhere"][where].get(key) for r in rows], marker=".", linestyle=style,
+                    color=colours[key], label=f"{key}, {where}")
     ax.set_xscale("log")
     ax.minorticks_off()
     ax.set_xticks(seen, [f"{r['multiple']}x\n{r['samples_seen']}" for r in rows])
     ax.set_xlabel("training budget (x demo) / samples seen")
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncols=2)
-    ax.set_title("longer training: devkit metrics on the validation split", fontsize=10)
+    ax.legend(fontsize=7, ncols=2)
+    ax.set_title("longer training: devkit metrics (solid: the world's own validation split)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     from ego3rt.config import load_run_config
     from ego3rt.errors import UserError
     from ego3rt.eval.results import finite_json, write_json
@@ -77,9 +143,11 @@ def main() -> int:
     parser.add_argument("--world", default="demo", help="synthetic-world preset (ignored with --data)")
     parser.add_argument("--data", default=None, help="a nuScenes-format root instead of a generated world")
     parser.add_argument("--multiples", default="1,2,4", help="budgets as multiples of the preset's train.epochs")
+    parser.add_argument("--score", action="append", default=[], metavar="DATA:SPLIT",
+                        help="also score every run on this split of this data root (repeatable)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", type=Path, default=Path("runs/bench/learning"))
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     try:
         multiples = [int(m) for m in args.multiples.split(",")]
         if not multiples or min(multiples) < 1:
@@ -87,8 +155,9 @@ def main() -> int:
     except ValueError:
         print(f"error: --multiples: expected positive integers like 1,2,4, got {args.multiples!r}", file=sys.stderr)
         return 2
-    args.out.mkdir(parents=True, exist_ok=True)
     try:
+        elsewhere = _parse_scores(args.score)  # before any training
+        args.out.mkdir(parents=True, exist_ok=True)
         data = [f"data.dataroot={args.data}"] if args.data else []
         if not args.data:
             from ego3rt.demo import prepare_world
@@ -106,22 +175,20 @@ def main() -> int:
             cfg = load_run_config(args.config, [*data, *args.overrides, f"train.epochs={epochs}", f"train.eval_every={every}",
                                                 "train.progress=false"])
             print(f"[bench_learning] {multiple}x: {epochs} epochs", flush=True)
-            row = {"multiple": multiple, "epochs": epochs, **_run(cfg, args.out / f"x{multiple}")}
-            log = [json.loads(line) for line in (args.out / f"x{multiple}" / "log.jsonl").read_text().splitlines()]
+            run = args.out / f"x{multiple}"
+            row = {"multiple": multiple, "epochs": epochs, **_run(cfg, run)}
+            log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
             steps = max(r["step"] for r in log)
             row["samples_seen"] = steps * cfg.train.batch_size * cfg.train.accumulate
+            row["elsewhere"] = {f"{root}:{split}": _score_elsewhere(run, root, split, run / "scored" / f"{i}_{Path(root).name}_{split}")
+                                for i, (root, split) in enumerate(elsewhere)}
             rows.append(row)
-            print("  " + ", ".join(f"{k} {row[k]:.3f}" for k in METRICS if isinstance(row.get(k), float)), flush=True)
+            for where, flat in [(OWN, row), *row["elsewhere"].items()]:
+                print(f"  {where}: " + ", ".join(f"{k} {flat[k]:.3f}" for k in METRICS if isinstance(flat.get(k), float)), flush=True)
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    header = ["budget", "samples seen", "train min", *METRICS, "car AP"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for row in rows:
-        cells = [f"{row['multiple']}x ({row['epochs']} epochs)", str(row["samples_seen"]), f"{row['train_minutes']:.1f}"]
-        cells += [f"{row[k]:.3f}" if isinstance(row.get(k), float) else "-" for k in (*METRICS, "car AP")]
-        lines.append("| " + " | ".join(cells) + " |")
-    table = "\n".join(lines)
+    table = _table(rows)
     print(table)
     (args.out / "learning.md").write_text(table + "\n")
     _plot(rows, args.out / "learning.png")

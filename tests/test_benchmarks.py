@@ -102,3 +102,22 @@ def test_bench_data_trains_on_growing_worlds_and_scores_them_on_an_unseen_one(tm
     bad = subprocess.run([sys.executable, str(BENCHMARKS / "bench_data.py"), "--train-scenes", "0", "--out", str(tmp_path / "no")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.startswith("error: --train-scenes:") and not (tmp_path / "no").exists()
+
+
+@pytest.mark.slow
+def test_bench_learning_scores_every_budget_on_its_own_split_and_each_score_split(tiny_world, tmp_path: Path) -> None:
+    out, root = tmp_path / "learning", str(tiny_world.dataroot)
+    args = ["--data", root, "--multiples", "1", "--set", "train.max_steps=2", "--set", "train.workers=0", "--out", str(out)]
+    run("bench_learning.py", *args, "--score", f"{root}:synth_val", "--score", f"{root}:synth_train")
+    (row,) = json.loads((out / "learning.json").read_text())["rows"]
+    assert row["samples_seen"] == 4 and list(row["elsewhere"]) == [f"{root}:synth_val", f"{root}:synth_train"]
+    # the run's own validation split scored again through --score: the metrics its training's evaluation wrote
+    again = row["elsewhere"][f"{root}:synth_val"]
+    for key in ("mAP", "NDS", "mATE", "mIoU", "iou/drivable_area"):
+        assert again[key] == row[key], key
+    assert "own validation split" in (out / "learning.md").read_text() and (out / "learning.png").is_file()
+    # a bad --score is one line and exit 2, before any training
+    for bad, said in ((f"{root}", "expected DATA:SPLIT"), (f"{root}:nope", "nope"), (f"{tmp_path}/none:synth_val", "not a directory")):
+        done = subprocess.run([sys.executable, str(BENCHMARKS / "bench_learning.py"), *args[:-1], str(tmp_path / "bad"), "--score", bad],
+                              capture_output=True, text=True)
+        assert done.returncode == 2 and done.stderr.count("\n") == 1 and said in done.stderr and not (tmp_path / "bad").exists()
