@@ -58,18 +58,20 @@ def _parse_scores(values: list[str]) -> list[tuple[str, str]]:
 
 
 def _score_elsewhere(run: Path, data: str, split: str, out: Path) -> dict:
-    """The run's metrics on ``split`` of ``data`` (``ego3rt eval --checkpoint RUN``), reused from ``out`` when there."""
+    """The metrics of the run's last checkpoint (the one its own row reads) on ``split`` of ``data``, as ``ego3rt
+    eval`` scores them; reused from ``out`` when there."""
     from dataclasses import replace
 
     from ego3rt.eval.devkit import version_for
     from ego3rt.eval.model_io import decoder_for, load_trained_model
     from ego3rt.eval.pipeline import evaluate_model
     from ego3rt.train.distributed import pick_device
+    from ego3rt.train.pointers import last_checkpoint
 
     path = out / "metrics.json"
     if not path.is_file():
         device = pick_device("auto", 0)
-        model, cfg, state = load_trained_model(run, data, device)
+        model, cfg, state = load_trained_model(last_checkpoint(run), data, device)
         cfg = replace(cfg, data=replace(cfg.data, version=version_for(data, cfg.data.version)))
         evaluate_model(model, cfg, split, out, device, decoder_for(cfg) if cfg.model.det_head else None,
                        extra={"checkpoint": str(state["path"]), "step": state["step"]})
@@ -90,12 +92,18 @@ def _run(cfg, out: Path) -> dict:
     return {**_flat(metrics), "train_minutes": minutes, "checkpoint": str(best)}
 
 
+def _short(where: str) -> str:
+    """"/path/to/W7:synth_val" -> "W7:synth_val" for the table and the plot (learning.json keeps the path)."""
+    root, colon, split = where.rpartition(":")
+    return f"{Path(root).name}:{split}" if colon else where
+
+
 def _table(rows: list[dict]) -> str:
     header = ["budget", "samples seen", "train min", "scored on", *METRICS, "car AP"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
         for where, flat in [(OWN, row), *row.get("elsewhere", {}).items()]:
-            cells = [f"{row['multiple']}x ({row['epochs']} epochs)", str(row["samples_seen"]), f"{row['train_minutes']:.1f}", where]
+            cells = [f"{row['multiple']}x ({row['epochs']} epochs)", str(row["samples_seen"]), f"{row['train_minutes']:.1f}", _short(where)]
             cells += [f"{flat[k]:.3f}" if isinstance(flat.get(k), float) else "-" for k in (*METRICS, "car AP")]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -119,7 +127,7 @@ def _plot(rows: list[dict], path: Path) -> None:
         style = next(styles, "--")
         for key in ("mAP", "NDS", "mIoU"):
             ax.plot(seen, [r["elsewhere"][where].get(key) for r in rows], marker=".", linestyle=style,
-                    color=colours[key], label=f"{key}, {where}")
+                    color=colours[key], label=f"{key}, {_short(where)}")
     ax.set_xscale("log")
     ax.minorticks_off()
     ax.set_xticks(seen, [f"{r['multiple']}x\n{r['samples_seen']}" for r in rows])
