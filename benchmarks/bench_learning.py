@@ -37,10 +37,11 @@ def _flat(metrics: dict) -> dict:
     return {**headline(metrics), "car AP": per_class.get("car")}
 
 
-def _parse_scores(values: list[str]) -> list[tuple[str, str]]:
-    """``--score DATA:SPLIT`` values -> (data root, split), each checked against its tables before any training."""
+def _parse_scores(values: list[str], trained: str) -> list[tuple[str, str]]:
+    """``--score DATA:SPLIT`` values -> (data root, split), each checked against its tables before any training,
+    in the table folder ``ego3rt eval`` would read for runs of version ``trained`` (:func:`devkit.version_for`)."""
     from ego3rt.errors import UserError
-    from ego3rt.eval.devkit import guess_version, open_nuscenes, split_sample_tokens
+    from ego3rt.eval.devkit import open_nuscenes, split_sample_tokens, version_for
 
     pairs = []
     for value in values:
@@ -50,7 +51,7 @@ def _parse_scores(values: list[str]) -> list[tuple[str, str]]:
         if not Path(data).is_dir():
             raise UserError(f"--score {value}: {data} is not a directory")
         try:
-            split_sample_tokens(open_nuscenes(data, guess_version(data)), split, "split")
+            split_sample_tokens(open_nuscenes(data, version_for(data, trained)), split, "split")
         except UserError as error:
             raise UserError(f"--score {value}: {error}") from None
         pairs.append((data, split))
@@ -145,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     from ego3rt.config import load_run_config
     from ego3rt.errors import UserError
     from ego3rt.eval.results import finite_json, write_json
+    from ego3rt.synth.config import load_synth_config
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="tiny")
@@ -164,12 +166,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --multiples: expected positive integers like 1,2,4, got {args.multiples!r}", file=sys.stderr)
         return 2
     try:
-        elsewhere = _parse_scores(args.score)  # before any training
+        trained = load_run_config(args.config, args.overrides).data.version if args.data else load_synth_config(args.world).version
+        elsewhere = _parse_scores(args.score, trained)  # before any world or training
         args.out.mkdir(parents=True, exist_ok=True)
         data = [f"data.dataroot={args.data}"] if args.data else []
         if not args.data:
             from ego3rt.demo import prepare_world
-            from ego3rt.synth.config import load_synth_config
 
             synth = load_synth_config(args.world)
             world = prepare_world(args.out, synth, args.world, fresh=False)
