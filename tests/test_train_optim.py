@@ -72,3 +72,33 @@ def test_everything_frozen_is_refused() -> None:
     model = _model().requires_grad_(False)
     with pytest.raises(ValueError, match="no trainable"):
         build_optimizer(model, [], TrainConfig())
+
+
+def test_fused_adamw_on_cpu_follows_the_default_update() -> None:
+    """build_optimizer takes torch's fused AdamW on the CPU; twenty scheduled steps of it (two groups,
+    weight decay) reach the weights torch's default per-tensor AdamW reaches, within fp32 rounding."""
+    import torch
+
+    cfg = TrainConfig(lr=1e-2, min_lr=1e-3, warmup_steps=5, weight_decay=0.05, backbone_lr_mult=0.5)
+    torch.manual_seed(0)
+    fused_model = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
+    plain_model = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
+    plain_model.load_state_dict(fused_model.state_dict())
+    start = fused_model[0].weight.detach().clone()
+    fused = build_optimizer(fused_model, fused_model[0].parameters(), cfg)
+    assert fused.defaults["fused"] is True
+    groups = [{"params": list(plain_model[0].parameters()), "lr": cfg.lr * 0.5, "weight_decay": cfg.weight_decay},
+              {"params": list(plain_model[2].parameters()), "lr": cfg.lr, "weight_decay": cfg.weight_decay}]
+    plain = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    schedules = [build_scheduler(fused, 20, cfg), build_scheduler(plain, 20, cfg)]
+    x, y = torch.randn(16, 4), torch.randn(16, 2)
+    for _ in range(20):
+        for model, optimizer in ((fused_model, fused), (plain_model, plain)):
+            optimizer.zero_grad()
+            torch.nn.functional.mse_loss(model(x), y).backward()
+            optimizer.step()
+        for schedule in schedules:
+            schedule.step()
+    assert (fused_model[0].weight - start).abs().max() > 1e-3  # the steps moved the weights
+    for a, b in zip(fused_model.parameters(), plain_model.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)

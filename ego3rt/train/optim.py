@@ -54,6 +54,20 @@ def build_optimizer(model: nn.Module, backbone: Iterable[nn.Parameter], cfg: Tra
     groups = parameter_groups(model, backbone, cfg)
     if not groups:
         raise ValueError("model: no trainable parameters (is everything frozen?)")
+    return _adamw(groups, cfg)
+
+
+def _adamw(groups: list[dict], cfg: TrainConfig) -> torch.optim.AdamW:
+    """torch's fused AdamW where it has one for the parameters' device (CPU and CUDA in torch >= 2.4:
+    one kernel over all tensors; on the CPU 3-7x faster than the default per-tensor loop, which took
+    about 4 % of a tiny-preset step of 2 samples), else the default implementation. The same update rule."""
+    devices = {p.device.type for group in groups for p in group["params"]}
+    floating = all(p.is_floating_point() for group in groups for p in group["params"])
+    if floating and devices <= {"cpu", "cuda"}:
+        try:
+            return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+        except (RuntimeError, TypeError, ValueError):  # a torch without this device's fused kernel
+            pass
     return torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
 
