@@ -12,6 +12,16 @@ from ego3rt.model.sampling import deformable_aggregate
 SEGMENTS = [(0, 3, 2), (3, 3, 0), (3, 7, 1), (7, 9, 2)]  # an empty one, and group 2 read twice
 
 
+@pytest.fixture(autouse=True, params=["kept", "recomputed"])
+def backward_mode(request, monkeypatch):
+    """Every test twice: the values and samples kept by the forward pass, and recomputed in the backward pass."""
+    from ego3rt.model import fused_sampling
+
+    if request.param == "recomputed":
+        monkeypatch.setattr(fused_sampling, "KEEP_BYTES", 0)
+    return request.param
+
+
 def reference_sum(maps, locations, weights, segments, projection, wrap_x):
     """The same sum written with plain autograd ops: project the maps, then deformable_aggregate per segment."""
     m = locations.shape[0]
@@ -132,3 +142,19 @@ def test_deformable_attention_equals_plain_autograd(wrap_x: bool) -> None:
                         *[p.grad.clone() for p in attention.parameters()]])
     for a, b_ in zip(*results):
         assert torch.allclose(a, b_, atol=1e-4), (a - b_).abs().max()
+
+
+def test_backward_samples_again_only_when_the_forward_kept_nothing(backward_mode, monkeypatch) -> None:
+    """Within KEEP_BYTES the backward pass reuses the forward's samples (no grid_sample); at 0 it samples again."""
+    from ego3rt.model import fused_sampling
+
+    maps, locations, weights, projection = make(torch.float32)
+    for x in (*maps, locations, weights):
+        x.requires_grad_(True)
+    out = sample_sum(maps, 2 * locations - 1, weights, SEGMENTS, projection)
+    calls = []
+    real = fused_sampling.F.grid_sample
+    monkeypatch.setattr(fused_sampling.F, "grid_sample", lambda *a, **k: calls.append(1) or real(*a, **k))
+    out.sum().backward()
+    non_empty = sum(stop > start for start, stop, _ in SEGMENTS)
+    assert len(calls) == (0 if backward_mode == "kept" else non_empty * len(maps))

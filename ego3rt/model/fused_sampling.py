@@ -10,7 +10,10 @@ Written as plain autograd ops this keeps every projected value map and every sam
 inputs and, in the backward pass, recomputes one (group, level) at a time - the projection of that
 map, its samples - then forms the gradients of the weights, grids, maps and projection from them.
 The price is one more projection and one more ``grid_sample`` per (group, level) in the backward
-pass (measured in ``benchmarks/bench_mvaa.py``).
+pass (measured in ``benchmarks/bench_mvaa.py``). Where the projected values and the samples of a call
+take at most :data:`KEEP_BYTES` together (the tiny preset: a few MB per call), the forward pass keeps
+them for the backward pass instead of recomputing them: the same gradients, less time (about 2 % of
+a tiny-preset training step on the CPU).
 
 ``group(p)`` comes from ``segments``: consecutive ranges of P that read the same group of maps (in
 MVAA a group is one camera of one sample and a segment its visible (eye, camera) pairs).
@@ -34,6 +37,7 @@ from ego3rt.model.graph import static_shapes
 from ego3rt.precision import at_least_fp32
 
 BILINEAR, ZEROS = 0, 0  # grid_sampler_2d's codes for mode="bilinear", padding_mode="zeros"
+KEEP_BYTES = 256 * 2**20  # a call whose values + samples fit keeps them for its backward pass
 
 
 def sample_sum(maps: list[Tensor], grids: Tensor, weights: Tensor, segments: list[tuple[int, int, int]],
@@ -101,12 +105,23 @@ def _batched_sample_sum(maps: list[Tensor], grids: Tensor, weights: Tensor, grou
     return out.view(groups, m, -1, size).permute(1, 2, 0, 3).reshape(m, -1, p)  # m c' (g s)
 
 
+def _kept_bytes(grids: Tensor, segments: list[tuple[int, int, int]], wrap_x: bool, maps: tuple[Tensor, ...]) -> int:
+    """Bytes of the values and samples that :class:`_SampleSum` would keep for its backward pass."""
+    m, _, _, k, _ = grids.shape
+    channels = maps[0].shape[1]
+    pixels = sum(f.shape[2] * (f.shape[3] + wrap_x) for f in maps)
+    read = [stop - start for start, stop, _ in segments if stop > start]
+    return (len(read) * channels * pixels + channels * k * len(maps) * sum(read)) * grids.element_size()
+
+
 class _SampleSum(torch.autograd.Function):
     @staticmethod
     def forward(ctx, grids, weights, segments, wrap_x, weight, bias, *maps):
         m = grids.shape[0]
         out = grids.new_zeros(m, maps[0].shape[1] // m, grids.shape[1])
-        for start, stop, group in segments:
+        keep = _kept_bytes(grids, segments, wrap_x, maps) <= KEEP_BYTES
+        kept = {}  # (segment index, level) -> (values, samples), when kept for the backward pass
+        for index, (start, stop, group) in enumerate(segments):
             if stop == start:
                 continue
             for level, feature in enumerate(maps):
@@ -117,7 +132,9 @@ class _SampleSum(torch.autograd.Function):
                 seg = out[:, :, start:stop]
                 for point in range(samples.shape[2]):
                     seg.addcmul_(samples[:, :, point], w[:, None, point])
-        ctx.segments, ctx.wrap_x = segments, wrap_x
+                if keep:
+                    kept[index, level] = (value, samples)
+        ctx.segments, ctx.wrap_x, ctx.kept = segments, wrap_x, kept if keep else None
         ctx.save_for_backward(grids, weights, weight, bias, *maps)
         return out
 
@@ -137,17 +154,21 @@ class _SampleSum(torch.autograd.Function):
         grad_maps = [torch.zeros_like(f) if need else None for f, need in zip(maps, need_maps)]
         grad_w = torch.zeros_like(weight) if need_w else None
         grad_b = torch.zeros_like(bias) if need_b else None
-        for start, stop, group in ctx.segments:
+        kept, ctx.kept = ctx.kept, None
+        for index, (start, stop, group) in enumerate(ctx.segments):
             if stop == start:
                 continue
             go = grad_out[:, :, start:stop]  # m c' n
             for level, feature in enumerate(maps):
                 need_values = need_maps[level] or (weight is not None and (need_w or need_b))
-                value = _values(feature[group], m, weight, bias, ctx.wrap_x)  # m c' h w'
+                value, samples = kept.pop((index, level)) if kept is not None else (None, None)
+                if value is None:
+                    value = _values(feature[group], m, weight, bias, ctx.wrap_x)  # m c' h w'
                 grid = grids[:, start:stop, level].transpose(1, 2).contiguous()  # m k n 2
                 w = weights[:, start:stop, level].transpose(1, 2)  # m k n
                 if need_weights:
-                    samples = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+                    if samples is None:
+                        samples = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
                     for point in range(samples.shape[2]):
                         grad_weights[:, start:stop, level, point] = (samples[:, :, point] * go).sum(1)
                     del samples
