@@ -122,6 +122,9 @@ SUFFIXES = {
     "in192": ["data.resize_hw=[192, 352]"],  # every image resized to 352x192 (198 rows squeezed), nothing padded
     "crop": ["data.resize_scale=[1.0, 1.0]", "data.to_divisor=crop"],  # unsqueezed and cut to a multiple of 32: 352x192
     "squeeze": ["data.resize_hw=null"],  # the authors' x 0.9375 squeeze and padding (352x198 -> 330x198 in 352x224)
+    "batch1": ["train.batch_size=1"],  # one sample a step (samples/s stays per sample)
+    "w0": ["train.workers=0"],  # samples loaded in the training process, between the steps
+    "w1": ["train.workers=1"],  # one loader process beside the training
 }
 
 
