@@ -62,6 +62,36 @@ def precision_line(cfg: Any) -> str:
     return line
 
 
+def reuse_training_evaluation(train_dir: Path, checkpoint: Path, split: str, version: str, step: int,
+                              out_dir: Path) -> dict[str, Any] | None:
+    """The training loop's own evaluation of ``checkpoint`` (``train_dir/eval/step_<step>``) copied to
+    ``out_dir`` with the checkpoint named, and its metrics; None when there is none to reuse.
+
+    The loop evaluates its last checkpoint on ``data.val_split`` with the same function and settings
+    the demo would use (tests/test_demo.py: the two are equal), so the demo does not run the same
+    evaluation twice. It is reused only when the checkpoint records it as done, for this split,
+    version and step."""
+    from ego3rt.eval.results import write_json
+    from ego3rt.train.pointers import MARKER
+
+    source = Path(train_dir) / "eval" / f"step_{step:08d}"
+    try:
+        done = json.loads((Path(checkpoint) / MARKER).read_text()).get("evaluation") == "done"
+        metrics = json.loads((source / "metrics.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not done or (metrics.get("split"), metrics.get("version"), metrics.get("step")) != (split, version, step):
+        return None
+    _say(f"the training's own evaluation of {Path(checkpoint).name} on {split} is the trained model's: reused")
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    shutil.copytree(source, out_dir)
+    metrics = {"split": split, "version": version, "checkpoint": str(checkpoint), "step": step,
+               **{k: v for k, v in metrics.items() if k not in ("split", "version", "step")}}
+    write_json(out_dir / "metrics.json", metrics)
+    return metrics
+
+
 def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, world_overrides: list[str],
              fresh: bool = False) -> Path:
     """Run the whole main job into ``out``; returns the path of ``report.md``."""
@@ -107,10 +137,12 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     device = pick_device(cfg.train.device, 0)
     split = cfg.data.val_split
     start = time.perf_counter()
-    _say(f"evaluating the trained model on {split} with the nuScenes DetectionEval")
     model, cfg, state = load_trained_model(checkpoint, str(world.dataroot), device)
-    trained = evaluate_model(model, cfg, split, out / "eval", device, decoder_for(cfg) if cfg.model.det_head else None,
-                             extra={"checkpoint": str(checkpoint), "step": state["step"]})
+    trained = reuse_training_evaluation(train_dir, checkpoint, split, cfg.data.version, state["step"], out / "eval")
+    if trained is None:
+        _say(f"evaluating the trained model on {split} with the nuScenes DetectionEval")
+        trained = evaluate_model(model, cfg, split, out / "eval", device, decoder_for(cfg) if cfg.model.det_head else None,
+                                 extra={"checkpoint": str(checkpoint), "step": state["step"]})
     _say("evaluating the same model untrained (the baseline)")
     seed_everything(cfg.train.seed)
     untrained_model = build_model(cfg).to(device).eval()

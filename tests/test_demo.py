@@ -47,3 +47,22 @@ def test_demo_says_when_a_cpu_without_bf16_falls_back_to_fp32(monkeypatch) -> No
     monkeypatch.setattr(precision, "cpu_bf16_features", lambda: ("AMX-BF16",))
     assert precision_line(cfg) == "precision: bf16 on cpu"
     assert precision_line(load_run_config("tiny", ["train.device=cpu", "train.precision=fp32"])) == "precision: fp32 on cpu"
+
+
+def test_demo_reuses_the_trainings_own_evaluation_and_it_equals_a_fresh_one(tmp_path: Path, capsys) -> None:
+    """With an evaluation at the end of training the demo copies it instead of evaluating again; `ego3rt
+    eval` of the same checkpoint writes the same metrics."""
+    out = tmp_path / "demo"
+    fast = [s for s in FAST if not s.startswith("train.eval_every")] + ["train.eval_every=1"]
+    assert main(["demo", "--out", str(out), "--world", "tiny", *sum((["--set", s] for s in fast), [])]) == 0
+    said = capsys.readouterr().out
+    assert "evaluation of step_00000002 on synth_val is the trained model's: reused" in said
+    assert "evaluating the trained model" not in said
+    reused = json.loads((out / "eval" / "metrics.json").read_text())
+    assert reused["checkpoint"].endswith("step_00000002") and reused["step"] == 2
+    assert (out / "eval" / "results.json").is_file()
+    fresh = tmp_path / "fresh"
+    assert main(["eval", "--checkpoint", str(out / "train"), "--data", str(out / "world"), "--split", "synth_val",
+                 "--out", str(fresh)]) == 0
+    again = json.loads((fresh / "metrics.json").read_text())
+    assert reused["detection"] == again["detection"] and reused["segmentation"] == again["segmentation"]

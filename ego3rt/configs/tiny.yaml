@@ -55,22 +55,22 @@ data:
   val_split: synth_val
 
 # From scratch on the CPU: a short warm-up, a higher lr, and the backbone at the full lr
-# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 3.75 epochs of the demo world's 360
-# training samples. The comments above measured 675 steps of 2 samples (the same samples as the 15 epochs
-# of the world's earlier 90).
-# ours: one sample a step (1350 steps, the warm-up the same 80 samples) instead of two. The same samples,
-# seeds 0 / 1, bf16, on the demo's synth_val and a second world's synth_val and synth_train: mAP +0.012,
-# NDS +0.011, mATE -0.045 on the mean of six (seed, split) pairs (mATE lower on all six); a sample costs
-# about 1.1x the time (README "One sample a step"). lr 7e-4 instead of 1e-3 (seed 0): mAP -0.017.
+# (the paper's x0.1 is for an ImageNet/FCOS3D-initialised backbone). 4 epochs of the demo world's 360
+# training samples: 720 steps of 2. The comments above measured 3.75 epochs (675 steps, the same steps as
+# the 15 epochs of the world's earlier 90). The 45 more steps take about the time that the fused AdamW,
+# the kept samples of MVAA's backward pass and the demo's reuse of the training's own evaluation save
+# (2026-12-25; README "What the main job reaches"). One sample a step (1350 steps of 1, warm-up 80) reads mAP
+# +0.012 and NDS +0.011 at the same samples but costs 1.1-1.2x the time: at the demo's 20 minutes it
+# does not fit (README "One sample a step").
 train:
   mode: joint
-  epochs: 3.75
-  batch_size: 1
+  epochs: 4.0
+  batch_size: 2
   workers: 1
   lr: 1.0e-3
   min_lr: 1.0e-4
   backbone_lr_mult: 1.0
-  warmup_steps: 80
+  warmup_steps: 40
   eval_every: 8
   log_every: 5
   # ours: the BCE weight of each map class's positive pixels (drivable, ped crossing, walkway, carpark, divider),
