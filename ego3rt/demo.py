@@ -83,9 +83,13 @@ def reuse_training_evaluation(train_dir: Path, checkpoint: Path, split: str, ver
     if not done or (metrics.get("split"), metrics.get("version"), metrics.get("step")) != (split, version, step):
         return None
     _say(f"the training's own evaluation of {Path(checkpoint).name} on {split} is the trained model's: reused")
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    shutil.copytree(source, out_dir)
+    try:
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        shutil.copytree(source, out_dir)
+    except OSError as error:
+        shutil.rmtree(out_dir, ignore_errors=True)
+        raise UserError(f"{out_dir}: cannot copy the training's evaluation {source} there ({error.strerror or error})") from None
     metrics = {"split": split, "version": version, "checkpoint": str(checkpoint), "step": step,
                **{k: v for k, v in metrics.items() if k not in ("split", "version", "step")}}
     write_json(out_dir / "metrics.json", metrics)
