@@ -166,14 +166,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --multiples: expected positive integers like 1,2,4, got {args.multiples!r}", file=sys.stderr)
         return 2
     try:
-        trained = load_run_config(args.config, args.overrides).data.version if args.data else load_synth_config(args.world).version
+        synth = None if args.data else load_synth_config(args.world)
+        checked = load_run_config(args.config, args.overrides)  # a bad --set fails before any world or training
+        trained = synth.version if synth else checked.data.version
         elsewhere = _parse_scores(args.score, trained)  # before any world or training
         args.out.mkdir(parents=True, exist_ok=True)
         data = [f"data.dataroot={args.data}"] if args.data else []
-        if not args.data:
+        if synth:
             from ego3rt.demo import prepare_world
 
-            synth = load_synth_config(args.world)
             world = prepare_world(args.out, synth, args.world, fresh=False)
             data = [f"data.dataroot={world.dataroot}", f"data.version={synth.version}",
                     f"data.train_split={synth.train_split}", f"data.val_split={synth.val_split}"]

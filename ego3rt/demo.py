@@ -62,25 +62,26 @@ def precision_line(cfg: Any) -> str:
     return line
 
 
-def reuse_training_evaluation(train_dir: Path, checkpoint: Path, split: str, version: str, step: int,
+def reuse_training_evaluation(train_dir: Path, state: dict[str, Any], split: str, version: str,
                               out_dir: Path) -> dict[str, Any] | None:
-    """The training loop's own evaluation of ``checkpoint`` (``train_dir/eval/step_<step>``) copied to
-    ``out_dir`` with the checkpoint named, and its metrics; None when there is none to reuse.
+    """The training loop's own evaluation of the checkpoint ``state`` describes (``train_dir/eval/step_<step>``)
+    copied to ``out_dir`` with the checkpoint named, and its metrics; None when there is none to reuse.
 
     The loop evaluates its last checkpoint on ``data.val_split`` with the same function and settings
     the demo would use (tests/test_demo.py: the two are equal), so the demo does not run the same
-    evaluation twice. It is reused only when the checkpoint records it as done, for this split,
-    version and step."""
+    evaluation twice. It is reused only when the checkpoint records it as done (``state["evaluation"]``,
+    from :func:`ego3rt.train.checkpoint.load_checkpoint`), for this split, version and step."""
     from ego3rt.eval.results import write_json
-    from ego3rt.train.pointers import MARKER
 
+    checkpoint, step = state["path"], state["step"]
     source = Path(train_dir) / "eval" / f"step_{step:08d}"
+    if state.get("evaluation") != "done":
+        return None
     try:
-        done = json.loads((Path(checkpoint) / MARKER).read_text()).get("evaluation") == "done"
         metrics = json.loads((source / "metrics.json").read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
-    if not done or (metrics.get("split"), metrics.get("version"), metrics.get("step")) != (split, version, step):
+    if (metrics.get("split"), metrics.get("version"), metrics.get("step")) != (split, version, step):
         return None
     _say(f"the training's own evaluation of {Path(checkpoint).name} on {split} is the trained model's: reused")
     try:
@@ -142,7 +143,7 @@ def run_demo(out: Path, preset: str, overrides: list[str], world_preset: str, wo
     split = cfg.data.val_split
     start = time.perf_counter()
     model, cfg, state = load_trained_model(checkpoint, str(world.dataroot), device)
-    trained = reuse_training_evaluation(train_dir, checkpoint, split, cfg.data.version, state["step"], out / "eval")
+    trained = reuse_training_evaluation(train_dir, state, split, cfg.data.version, out / "eval")
     if trained is None:
         _say(f"evaluating the trained model on {split} with the nuScenes DetectionEval")
         trained = evaluate_model(model, cfg, split, out / "eval", device, decoder_for(cfg) if cfg.model.det_head else None,
