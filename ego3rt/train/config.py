@@ -46,6 +46,9 @@ class TrainConfig:
     warmup_steps: int = 500
     warmup_ratio: float = 1.0 / 3.0
     grad_clip: float = 35.0  # max global L2 norm; 0 disables clipping
+    # > 0: the run keeps an exponential moving average of its weights (decay per optimiser step, warmed up
+    # over the first steps: ego3rt.train.ema) and evaluates and saves the average; 0: the live weights.
+    ema_decay: float = 0.0
     # Devices and precision.
     device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
     # "auto": bf16 autocast on a CUDA device with bf16 and on a CPU with AMX / AVX512-BF16, else fp32
@@ -83,6 +86,7 @@ class TrainConfig:
         positive(lr=self.lr, dist_timeout=self.dist_timeout)
         non_negative(weight_decay=self.weight_decay, backbone_lr_mult=self.backbone_lr_mult, grad_clip=self.grad_clip)
         in_range(0.0, self.lr, min_lr=self.min_lr)
+        in_range(0.0, 1.0, high_open=True, ema_decay=self.ema_decay)
         in_range(0.0, 1.0, low_open=True, warmup_ratio=self.warmup_ratio)
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device: expected 'auto', 'cpu' or 'cuda', got {self.device!r}")

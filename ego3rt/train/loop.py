@@ -3,7 +3,8 @@
 One process, or one per device under ``torchrun`` (DDP; gradients averaged over ranks).
 Per optimiser step: ``accumulate`` micro-batches forward + backward (bf16 autocast where the
 device has it, ``train.precision``; convolutions channels_last, ``train.channels_last``),
-the losses averaged over ranks and checked for NaN, gradients clipped, AdamW, the schedule.
+the losses averaged over ranks and checked for NaN, gradients clipped, AdamW, the schedule, and
+(``train.ema_decay``) the moving average of the weights that checkpoints and evaluations hold.
 Every ``log_every`` steps a record goes to ``RUN/log.jsonl`` and TensorBoard; every
 ``checkpoint_every`` steps and at each epoch end a checkpoint; every ``eval_every`` epochs an
 evaluation of the epoch's checkpoint, saved *before* it runs (a failing evaluation loses no
@@ -47,6 +48,7 @@ from ego3rt.model.backbone import weights_from_checkpoint
 from ego3rt.precision import autocast, autocast_dtype, describe
 from ego3rt.train import checkpoint as ckpt
 from ego3rt.train.distributed import DistInfo, barrier, cleanup, gather_to_main, init_distributed, mean_over_ranks, unwrap, wrap_model
+from ego3rt.train.ema import WeightAverage
 from ego3rt.train.logging import RunLogger
 from ego3rt.train.optim import build_optimizer, build_scheduler
 from ego3rt.train.parts import TrainParts, ego3rt_parts
@@ -120,11 +122,16 @@ class _Trainer:
             _load_init(model, tc.init_from)
         self.parts.freeze(model, tc.mode)
         backbone = list(self.parts.backbone_parameters(model))
+        averaged = saved is not None and "live_model" in saved["train"]  # the weights file holds the average
         if saved is not None:
-            load_weights(model, saved["model"], str(saved["path"]))
+            live = saved["train"]["live_model"] if averaged else saved["model"]
+            load_weights(model, live, str(saved["path"]))
         model = model.to(info.device)
         if tc.channels_last:
             model = model.to(memory_format=torch.channels_last)
+        self.ema = WeightAverage(model, tc.ema_decay) if tc.ema_decay > 0 else None
+        if self.ema is not None and averaged:
+            self.ema.load(saved["model"], saved["train"]["ema"], str(saved["path"]))
         self.model = wrap_model(model, info, tc.sync_bn)
         self.loader = self.parts.build_loader(self.cfg, self.cfg.data.train_split, True, tc.batch_size, tc.workers, info.enabled)
         if self._evaluates() and self.parts.check_evaluation is not None:  # a bad eval setting fails before step 1
@@ -256,6 +263,8 @@ class _Trainer:
         self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
         self.scheduler.step()
+        if self.ema is not None:
+            self.ema.update(unwrap(self.model))
         return means
 
     def _stop(self, why: str) -> None:
@@ -274,7 +283,7 @@ class _Trainer:
 
     def _evaluate(self, epoch: int) -> None:
         """Evaluate the model as saved in ``self.last_path`` (the checkpoint of epoch ``epoch``) and record the result."""
-        metrics = self.parts.evaluate(unwrap(self.model), self.cfg, self.info, self.run_dir, self.step)
+        metrics = self.parts.evaluate(self._weights_model(), self.cfg, self.info, self.run_dir, self.step)
         self._train_mode()
         if metrics is not None and self.info.is_main:
             score = self.parts.score(metrics) if self.parts.score else -math.inf
@@ -284,15 +293,20 @@ class _Trainer:
             self.logger.log("eval", self.step, epoch, metrics)
         barrier(self.info)
 
+    def _weights_model(self) -> torch.nn.Module:
+        """The model a checkpoint's weights and an evaluation hold: the average when there is one."""
+        return self.ema.module if self.ema is not None else unwrap(self.model)
+
     def _save(self, epoch: int, evaluation: str = "none") -> None:
         rngs = gather_to_main(ckpt.capture_rng(), self.info)
         if self.info.is_main:
-            state = {"step": self.step, "epoch": epoch, "best_score": self.best_score, "rng": rngs,
+            averaged = {} if self.ema is None else {"live_model": unwrap(self.model).state_dict(), "ema": self.ema.state()}
+            state = {**averaged, "step": self.step, "epoch": epoch, "best_score": self.best_score, "rng": rngs,
                      "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
                      "steps_per_epoch": self.steps_per_epoch, "world_size": self.info.world_size,
                      "pretrained": self.pretrained, "precision": describe(self.dtype),
                      "sampler": {"epoch": epoch, "micro_batches_done": (self.step - epoch * self.steps_per_epoch) * self.tc.accumulate}}
-            self.last_path = ckpt.save_checkpoint(self.run_dir, unwrap(self.model).state_dict(), state, self.cfg,
+            self.last_path = ckpt.save_checkpoint(self.run_dir, self._weights_model().state_dict(), state, self.cfg,
                                                   step=self.step, epoch=epoch, keep=self.tc.keep_checkpoints,
                                                   evaluation=evaluation)
         barrier(self.info)
