@@ -76,8 +76,10 @@ train:
   # ours: the BCE weight of each map class's positive pixels (drivable, ped crossing, walkway, carpark, divider),
   # so that the IoU's fixed 0.5 threshold falls where each class's IoU peaks: a weight w puts the 0.5 probability
   # at a positive rate of 1 / (1 + w). Read on a second world, never the demo's split; how, and what it costs:
-  # README "The map at the 0.5 threshold". Plain BCE: [1, 1, 1, 1, 1].
-  loss: {seg_pos_weights: [4.3, 11.6, 3.0, 31.0, 4.6]}
+  # README "The map at the 0.5 threshold". Plain BCE: [1, 1, 1, 1, 1]. Drivable, walkway and divider read again
+  # at 4 epochs (were 4.3, 3.0, 4.6; seeds 0 / 1: drivable IoU +0.026 on the mean of six (seed, split) pairs,
+  # mAP +0.008); crossings and carparks keep theirs, which fall under 0.5 when lowered (README "At 4 epochs").
+  loss: {seg_pos_weights: [2.1, 11.6, 3.7, 31.0, 3.1]}
   # ours: the BEV rotation and scale as the authors draw them, but no BEV mirror (theirs: x or y, p 0.5). The
   # images are not mirrored with the BEV, so a mirrored sample pairs a car's unmirrored look with a mirrored
   # heading; the heads do not learn to tell the two apart (a mirror-in-x pass of the trained model reads
