@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -14,7 +17,7 @@ from ego3rt.errors import UserError
 from ego3rt.train.checkpoint import load_checkpoint
 from ego3rt.train.ema import WeightAverage, warmed_decay
 from ego3rt.train.loop import train
-from tests.test_train_loop import CFG, _crash_after
+from tests.test_train_loop import CFG, ROOT, _crash_after
 from tests.test_train_standin import StandIn, dataset, standin_config, standin_parts
 
 
@@ -93,3 +96,23 @@ def test_resume_with_another_decay_is_refused(tmp_path: Path) -> None:
     with pytest.raises(UserError, match=r"train\.ema_decay: 0\.9 here, 0\.8 in the checkpoint"):
         train(standin_config(epochs=1, ema_decay=0.9), tmp_path, resume=True, parts=standin_parts())
 
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_average_as_one_with_accumulation(tmp_path: Path) -> None:
+    """Each rank averages the same DDP weights: 2 ranks x 1 sample == 1 process x 2 micro-batches, average and live."""
+    script = str(ROOT / "tests" / "test_train_standin.py")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    two = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", script,
+           str(tmp_path / "two"), "epochs=2", "accumulate=1", "ema_decay=0.8"]
+    one = [sys.executable, script, str(tmp_path / "one"), "epochs=2", "accumulate=2", "ema_decay=0.8"]
+    for command in (two, one):
+        done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr[-2000:]
+    _, a = load_checkpoint(tmp_path / "two" / "last")
+    _, b = load_checkpoint(tmp_path / "one" / "last")
+    assert a["train"]["ema"] == b["train"]["ema"] == {"decay": 0.8, "updates": 8}
+    for key in a["model"]:
+        assert torch.allclose(a["model"][key], b["model"][key], atol=1e-5), key
+        assert torch.allclose(a["train"]["live_model"][key], b["train"]["live_model"][key], atol=1e-5), key
+    assert not torch.equal(a["model"]["head.3.weight"], a["train"]["live_model"]["head.3.weight"])

@@ -104,5 +104,5 @@ if __name__ == "__main__":
     from ego3rt.train.loop import train
 
     out, overrides = Path(sys.argv[1]), dict(item.split("=", 1) for item in sys.argv[2:])
-    config = standin_config(**{k: int(v) for k, v in overrides.items()})
+    config = standin_config(**{k: float(v) if "." in v else int(v) for k, v in overrides.items()})
     train(config, out, parts=standin_parts(dropout=0.0))
