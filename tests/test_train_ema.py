@@ -75,7 +75,8 @@ def test_run_saves_and_evaluates_the_average_and_resumes_exactly(tmp_path: Path)
     for key in a["model"]:
         assert torch.equal(a["model"][key], b["model"][key]), key
         assert torch.equal(a["train"]["live_model"][key], b["train"]["live_model"][key]), key
-    assert a["train"]["ema"] == b["train"]["ema"] == {"decay": 0.8, "updates": 12}
+    assert a["step"] == b["step"] == 12  # the average's count: one update per step (a wrong count on resume
+    # would change the warm-up's decays, and with them the averaged weights compared above)
     # The weights file holds the average, the training state the live weights, and they differ.
     assert not torch.equal(a["model"]["head.3.weight"], a["train"]["live_model"]["head.3.weight"])
     # The evaluation recorded in the marker is the average's.
@@ -111,7 +112,7 @@ def test_torchrun_two_processes_average_as_one_with_accumulation(tmp_path: Path)
         assert done.returncode == 0, done.stderr[-2000:]
     _, a = load_checkpoint(tmp_path / "two" / "last")
     _, b = load_checkpoint(tmp_path / "one" / "last")
-    assert a["train"]["ema"] == b["train"]["ema"] == {"decay": 0.8, "updates": 8}
+    assert a["step"] == b["step"] == 8
     for key in a["model"]:
         assert torch.allclose(a["model"][key], b["model"][key], atol=1e-5), key
         assert torch.allclose(a["train"]["live_model"][key], b["train"]["live_model"][key], atol=1e-5), key

@@ -9,17 +9,17 @@ copied. ``torch.optim.swa_utils.AveragedModel`` keeps the copy and walks the ten
 
 A checkpoint of a run with the average holds the average as its weights (``model.safetensors``:
 what ``eval``, ``predict``, ``export`` and ``init_from`` read) and the live weights in its
-training state, from which ``--resume`` continues exactly.
+training state, from which ``--resume`` continues exactly (the average has had one update per
+optimiser step, so the checkpoint's step is its count).
 """
 
 from __future__ import annotations
-
-from typing import Any
 
 import torch
 from torch import nn
 from torch.optim.swa_utils import AveragedModel
 
+from ego3rt.config.checks import in_range
 from ego3rt.train.weights import load_weights
 
 
@@ -32,8 +32,7 @@ class WeightAverage:
     """The running average of ``model``'s weights; ``module`` is a model of the same class holding it."""
 
     def __init__(self, model: nn.Module, decay: float) -> None:
-        if not 0.0 < decay < 1.0:
-            raise ValueError(f"ema_decay: expected a number in (0, 1), got {decay}")
+        in_range(0.0, 1.0, low_open=True, high_open=True, ema_decay=decay)
         self.decay = decay
 
         @torch.no_grad()
@@ -58,11 +57,7 @@ class WeightAverage:
         """One update from ``model`` (the unwrapped live model), after its optimiser step."""
         self.averaged.update_parameters(model)
 
-    def state(self) -> dict[str, Any]:
-        """What a checkpoint's training state keeps besides the averaged weights."""
-        return {"decay": self.decay, "updates": self.updates}
-
-    def load(self, weights: dict[str, torch.Tensor], state: dict[str, Any], where: str) -> None:
-        """Restore the average from a checkpoint's weights and its :meth:`state`."""
+    def load(self, weights: dict[str, torch.Tensor], updates: int, where: str) -> None:
+        """Restore the average from a checkpoint's weights, ``updates`` updates in (one per optimiser step)."""
         load_weights(self.module, weights, where)
-        self.averaged.n_averaged.fill_(int(state["updates"]))
+        self.averaged.n_averaged.fill_(int(updates))

@@ -131,7 +131,7 @@ class _Trainer:
             model = model.to(memory_format=torch.channels_last)
         self.ema = WeightAverage(model, tc.ema_decay) if tc.ema_decay > 0 else None
         if self.ema is not None and averaged:
-            self.ema.load(saved["model"], saved["train"]["ema"], str(saved["path"]))
+            self.ema.load(saved["model"], saved["train"]["step"], str(saved["path"]))
         self.model = wrap_model(model, info, tc.sync_bn)
         self.loader = self.parts.build_loader(self.cfg, self.cfg.data.train_split, True, tc.batch_size, tc.workers, info.enabled)
         if self._evaluates() and self.parts.check_evaluation is not None:  # a bad eval setting fails before step 1
@@ -300,8 +300,8 @@ class _Trainer:
     def _save(self, epoch: int, evaluation: str = "none") -> None:
         rngs = gather_to_main(ckpt.capture_rng(), self.info)
         if self.info.is_main:
-            averaged = {} if self.ema is None else {"live_model": unwrap(self.model).state_dict(), "ema": self.ema.state()}
-            state = {**averaged, "step": self.step, "epoch": epoch, "best_score": self.best_score, "rng": rngs,
+            live = {} if self.ema is None else {"live_model": unwrap(self.model).state_dict()}
+            state = {**live, "step": self.step, "epoch": epoch, "best_score": self.best_score, "rng": rngs,
                      "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
                      "steps_per_epoch": self.steps_per_epoch, "world_size": self.info.world_size,
                      "pretrained": self.pretrained, "precision": describe(self.dtype),
